@@ -1,0 +1,42 @@
+"""Sidebar panels: 3D Viewport > Sidebar (N) > Kagemusha."""
+
+import bpy
+
+from ..core import native_loader
+from . import status_ui
+
+
+class _KagemushaSidebar:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Kagemusha"
+
+
+class KAGEMUSHA_PT_main(_KagemushaSidebar, bpy.types.Panel):
+    bl_idname = "KAGEMUSHA_PT_main"
+    bl_label = "Kagemusha"
+
+    def draw(self, context):
+        status_ui.draw_status(self.layout, context, native_loader.current_status())
+
+
+class KAGEMUSHA_PT_build_info(_KagemushaSidebar, bpy.types.Panel):
+    bl_idname = "KAGEMUSHA_PT_build_info"
+    bl_label = "Build Info"
+    bl_parent_id = KAGEMUSHA_PT_main.bl_idname
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        status = native_loader.current_status()
+        return status is not None and status.ok
+
+    def draw(self, context):
+        status = native_loader.current_status()
+        column = self.layout.column(align=True)
+        for key, value in sorted(status.build_info.items()):
+            column.label(text=f"{key}: {value}")
+        column.label(text=f"file: {status.location}")
+
+
+CLASSES = (KAGEMUSHA_PT_main, KAGEMUSHA_PT_build_info)

@@ -1,0 +1,46 @@
+"""Drawing of the native-module status, shared by the panel and preferences.
+
+The error text is drawn into the UI itself (not only printed to the
+console), wrapped to the region width because Blender labels do not wrap.
+"""
+
+import textwrap
+
+from . import operators
+
+_CHAR_WIDTH_PX = 7  # rough width of one UI character at ui_scale 1.0
+
+
+def draw_status(layout, context, status):
+    if status is None:
+        layout.label(text="Native module not checked yet", icon="QUESTION")
+        layout.operator(operators.KAGEMUSHA_OT_retry_native_load.bl_idname, icon="FILE_REFRESH")
+    elif status.ok:
+        layout.label(text=f"Native module {status.version}", icon="CHECKMARK")
+        layout.label(text=f"Found via {status.source}")
+    else:
+        _draw_error_box(layout, context, status)
+
+
+def _draw_error_box(layout, context, status):
+    box = layout.box()
+    box.alert = True
+    box.label(text="Native module not loaded", icon="ERROR")
+    column = box.column(align=True)
+    for line in wrap_lines(status.message, _chars_per_line(context)):
+        column.label(text=line)
+    row = box.row(align=True)
+    row.operator(operators.KAGEMUSHA_OT_retry_native_load.bl_idname, icon="FILE_REFRESH")
+    row.operator(operators.KAGEMUSHA_OT_show_diagnostics.bl_idname, icon="INFO")
+
+
+def wrap_lines(text, width):
+    return textwrap.wrap(text, width=width, break_long_words=True) or [""]
+
+
+def _chars_per_line(context):
+    region = getattr(context, "region", None)
+    if region is None:  # background mode or a context without a region
+        return 40
+    scale = context.preferences.system.ui_scale or 1.0
+    return max(20, int(region.width / (_CHAR_WIDTH_PX * scale)) - 4)
