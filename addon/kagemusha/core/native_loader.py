@@ -126,6 +126,8 @@ def _search(preferences_path: str, environ) -> NativeStatus:
         # Extension modules cannot be unloaded: once imported, that copy is
         # what every later import gets, so a retry just reports it again.
         module = sys.modules[MODULE_NAME]
+        if _current is not None and _current.ok and _current.location == _origin(module):
+            return _current
         source = _current.source if _current is not None and _current.ok else "already imported"
         searched = [SearchedPlace(source, _origin(module), "already imported")]
         return _status_for(module, source, searched)
