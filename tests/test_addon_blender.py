@@ -112,6 +112,15 @@ def test_source_checkout_finds_build_python(blender, repo_root, native_version, 
     assert_smoke_ok(result, "SMOKE PASS: found via 'source checkout'")
 
 
+def test_preferences_path_loads_module(blender, repo_root, native_version, tmp_path):
+    addon_zip = package(repo_root, tmp_path / "out", "--no-native")
+    result = run_smoke(blender, repo_root, tmp_path, addon_zip, "--expect-version", native_version,
+                       "--expect-source", "preferences",
+                       "--preferences-path", str(repo_root / "build" / "python"))
+    assert_smoke_ok(result, "SMOKE PASS: preferences draw the native path field",
+                    "SMOKE PASS: found via 'preferences'")
+
+
 def test_smoke_script_fails_on_wrong_expectation(blender, repo_root, tmp_path):
     """Guards the guard: a failing check must make Blender exit non-zero."""
     addon_zip = package(repo_root, tmp_path / "out", "--no-native")

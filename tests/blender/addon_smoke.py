@@ -47,6 +47,7 @@ def parse_args():
     expect.add_argument("--expect-version", help="kagemusha_native.__version__ to see")
     expect.add_argument("--expect-missing", action="store_true", help="the module must not load")
     parser.add_argument("--expect-source", help="search step that must find it, e.g. bundled")
+    parser.add_argument("--preferences-path", help="set the add-on preference to this folder first")
     return parser.parse_args(argv)
 
 
@@ -158,11 +159,16 @@ class RecordingLayout:
         return RecordingLayout(self.log)
 
 
-def draw_panel(name):
+def record_draw(ui_class):
+    """Run ui_class.draw() against a RecordingLayout; returns the log."""
     log = []
-    panel_class = getattr(bpy.types, name)
-    panel_class.draw(type("Fake", (), {"layout": RecordingLayout(log)})(), bpy.context)
+    stand_in = type("RecordedUI", (), {"layout": RecordingLayout(log)})()
+    ui_class.draw(stand_in, bpy.context)
     return log
+
+
+def draw_panel(name):
+    return record_draw(getattr(bpy.types, name))
 
 
 def check_panel(args):
@@ -171,7 +177,7 @@ def check_panel(args):
     buttons = [idname for kind, idname, _ in log if kind == "operator"]
     print("smoke: panel draws:", log)
     if args.expect_missing:
-        check("Native module not loaded" in labels, "panel shows the error box")
+        check("No native module" in labels, "panel shows the error box")
         check(NATIVE in labels, "panel shows the loader message")
         check(set(buttons) == set(OPERATORS), f"panel offers {buttons}")
         check(all(operator_registered(op) for op in buttons), "panel buttons are registered operators")
@@ -180,6 +186,15 @@ def check_panel(args):
         check(bpy.types.KAGEMUSHA_PT_build_info.poll(bpy.context), "build info sub-panel is shown")
         info = " ".join(text for _, text, _ in draw_panel("KAGEMUSHA_PT_build_info"))
         check(all(key in info for key in loader_status().build_info), f"build info panel: {info}")
+
+
+def set_preferences_path(path):
+    """As a user would in Edit > Preferences: the update callback reloads."""
+    preferences = bpy.context.preferences.addons[ADDON].preferences
+    preferences.native_path = path
+    check(preferences.native_path == path, f"preferences path set to {path}")
+    log = record_draw(type(preferences))
+    check(("prop", "native_path", "") in log, "preferences draw the native path field")
 
 
 def check_operators():
@@ -193,6 +208,8 @@ def main():
     hide_other_native_copies()
     install(args.addon)
     enable_and_check(0)
+    if args.preferences_path:
+        set_preferences_path(args.preferences_path)
     check_status(args)
     check_panel(args)
     check_operators()

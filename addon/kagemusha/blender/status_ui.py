@@ -25,13 +25,15 @@ def draw_status(layout, context, status):
 def _draw_error_box(layout, context, status):
     box = layout.box()
     box.alert = True
-    box.label(text="Native module not loaded", icon="ERROR")
+    # Short title: the default sidebar is narrow and truncates labels.
+    box.label(text="No native module", icon="ERROR")
     column = box.column(align=True)
     for line in wrap_lines(status.message, _chars_per_line(context)):
         column.label(text=line)
-    row = box.row(align=True)
-    row.operator(operators.KAGEMUSHA_OT_retry_native_load.bl_idname, icon="FILE_REFRESH")
-    row.operator(operators.KAGEMUSHA_OT_show_diagnostics.bl_idname, icon="INFO")
+    # Stacked, not side by side, so both button labels stay readable.
+    buttons = box.column(align=True)
+    buttons.operator(operators.KAGEMUSHA_OT_retry_native_load.bl_idname, icon="FILE_REFRESH")
+    buttons.operator(operators.KAGEMUSHA_OT_show_diagnostics.bl_idname, icon="INFO")
 
 
 def wrap_lines(text, width):
