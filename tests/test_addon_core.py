@@ -171,6 +171,21 @@ def test_import_kagemusha_does_not_import_bpy(repo_root):
     assert result.stdout.strip() == "Kagemusha"
 
 
+def test_register_refuses_blender_older_than_3_4(repo_root):
+    # A minimal bpy with only the version (no Blender needed) reaches the check.
+    code = (
+        "import sys, types; sys.path.insert(0, sys.argv[1]); "
+        "sys.modules['bpy'] = types.SimpleNamespace(app=types.SimpleNamespace(version=(3, 3, 1), "
+        "version_string='3.3.1')); import kagemusha\n"
+        "try:\n    kagemusha.register()\nexcept RuntimeError as error:\n    print(error)"
+    )
+    result = subprocess.run(
+        [sys.executable, "-I", "-c", code, str(repo_root / "addon")], capture_output=True, text=True
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "Kagemusha needs Blender 3.4.0 or newer; this is Blender 3.3.1."
+
+
 def test_core_never_imports_bpy(repo_root):
     for path in (repo_root / "addon" / "kagemusha" / "core").rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
