@@ -147,6 +147,17 @@ def test_module_built_for_other_python_gets_precise_message(addon_copy, tmp_path
     assert sysconfig.get_config_var("EXT_SUFFIX") in status["message"]
 
 
+def test_unusable_candidate_does_not_hide_a_good_one(addon_copy, native_dir, native_version, tmp_path):
+    broken = tmp_path / "native" / (MODULE + sysconfig.get_config_var("EXT_SUFFIX"))
+    broken.parent.mkdir()
+    broken.write_bytes(b"not an ELF file")
+    status = run_loader(addon_copy.parent, preferences_path=native_dir, native_path=broken.parent)
+    assert status["ok"], status["message"]
+    assert (status["source"], status["version"]) == ("preferences", native_version)
+    outcomes = {place["source"]: place["outcome"] for place in status["searched"]}
+    assert outcomes["KAGEMUSHA_NATIVE_PATH"] == "found but unusable"
+
+
 def test_unloadable_module_is_reported_not_raised(addon_copy, tmp_path):
     broken = tmp_path / "native" / (MODULE + sysconfig.get_config_var("EXT_SUFFIX"))
     broken.parent.mkdir()

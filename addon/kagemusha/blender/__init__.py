@@ -12,10 +12,22 @@ from . import operators, panels, preferences, properties
 _MODULES = (properties, preferences, operators, panels)
 
 
+def _classes():
+    return [cls for module in _MODULES for cls in module.CLASSES]
+
+
 def register():
-    for module in _MODULES:
-        for cls in module.CLASSES:
+    registered = []
+    try:
+        for cls in _classes():
             bpy.utils.register_class(cls)
+            registered.append(cls)
+    except Exception:
+        # Roll back, so a failed enable does not leave half the classes
+        # behind to break the next attempt with "already registered".
+        for cls in reversed(registered):
+            bpy.utils.unregister_class(cls)
+        raise
     properties.attach()
     # Load once now so the panel's first draw only reads a cached status.
     preferences.reload_native(bpy.context)
@@ -23,6 +35,5 @@ def register():
 
 def unregister():
     properties.detach()
-    for module in reversed(_MODULES):
-        for cls in reversed(module.CLASSES):
-            bpy.utils.unregister_class(cls)
+    for cls in reversed(_classes()):
+        bpy.utils.unregister_class(cls)

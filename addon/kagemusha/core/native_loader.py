@@ -79,7 +79,7 @@ class _NotFound(Exception):
 
 
 class _LoadFailed(Exception):
-    """Internal: a candidate file exists but cannot be used (stops the search)."""
+    """Internal: a candidate file exists but cannot be used (reason in args[0])."""
 
 
 _current: Optional[NativeStatus] = None
@@ -107,11 +107,17 @@ def candidate_dirs(preferences_path: str = "", environ=None) -> List[tuple]:
     """The (source, directory) pairs searched after sys.path, in order."""
     environ = os.environ if environ is None else environ
     return [
-        (ENV_VAR, environ.get(ENV_VAR, "")),
+        (ENV_VAR, _user_path(environ.get(ENV_VAR, ""))),
         ("bundled", str(_PACKAGE_DIR / "_native")),
-        ("preferences", preferences_path or ""),
+        ("preferences", _user_path(preferences_path)),
         ("source checkout", _source_checkout_dir()),
     ]
+
+
+def _user_path(path: str) -> str:
+    """Typed by a person: allow ~ and surrounding blanks."""
+    path = (path or "").strip()
+    return os.path.expanduser(path) if path else ""
 
 
 def _source_checkout_dir() -> str:
@@ -132,6 +138,7 @@ def _search(preferences_path: str, environ) -> NativeStatus:
         searched = [SearchedPlace(source, _origin(module), "already imported")]
         return _status_for(module, source, searched)
     searched: List[SearchedPlace] = []
+    problems: List[str] = []  # unusable candidates; a later place may still have a good one
     steps = [("sys.path", "")] + candidate_dirs(preferences_path, environ)
     for source, directory in steps:
         if source != "sys.path" and not directory:
@@ -143,11 +150,14 @@ def _search(preferences_path: str, environ) -> NativeStatus:
             searched.append(SearchedPlace(source, directory or "-", str(missing)))
             continue
         except _LoadFailed as failure:
-            searched.append(SearchedPlace(source, directory or "-", "cannot be used"))
-            return NativeStatus(ok=False, message=str(failure), source=source, searched=searched)
+            searched.append(SearchedPlace(source, directory or "-", "found but unusable"))
+            problems.append(str(failure))
+            continue
         searched.append(SearchedPlace(source, directory or "-", "found"))
         return _status_for(module, source, searched)
-    return NativeStatus(ok=False, message=_not_found_message(searched), searched=searched)
+    # A precise reason (wrong Python, missing library) beats "not found".
+    message = problems[0] if problems else _not_found_message(searched)
+    return NativeStatus(ok=False, message=message, searched=searched)
 
 
 def _import_from(directory: str):
