@@ -1,0 +1,31 @@
+# kagemusha: native C++ core, its tests and the Python binding that Blender loads.
+cmake_minimum_required(VERSION 3.22)
+project(kagemusha VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+option(KAGEMUSHA_BUILD_TESTS "Build the GoogleTest suite" ON)
+option(KAGEMUSHA_BUILD_PYTHON "Build the pybind11 module kagemusha_native" ON)
+option(KAGEMUSHA_WERROR "Treat compiler warnings as errors" ON)
+
+# Blender on Debian embeds the system interpreter; the module must match its ABI,
+# not whatever python3 comes first on PATH (pyenv, conda...).
+set(KAGEMUSHA_PYTHON "/usr/bin/python3" CACHE FILEPATH "Python the module is built for")
+
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs videoio objdetect calib3d video)
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(nlohmann_json 3 REQUIRED)
+find_package(OpenEXR REQUIRED)
+
+if(KAGEMUSHA_BUILD_TESTS)
+  enable_testing()
+endif()
+add_subdirectory(native)
+
+message(STATUS "kagemusha ${PROJECT_VERSION}: OpenCV ${OpenCV_VERSION}, Eigen ${Eigen3_VERSION}, OpenEXR ${OpenEXR_VERSION}")

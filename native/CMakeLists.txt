@@ -1,0 +1,43 @@
+# The pure C++ library: algorithms on Eigen/OpenCV types, plus the I/O modules
+# (video, calibration, take) kept apart from them.
+set(KAGEMUSHA_WARNINGS -Wall -Wextra -Wpedantic -Wshadow -Wnon-virtual-dtor -Woverloaded-virtual)
+if(KAGEMUSHA_WERROR)
+  list(APPEND KAGEMUSHA_WARNINGS -Werror)
+endif()
+
+configure_file(include/kagemusha/version.h.in
+               ${CMAKE_CURRENT_BINARY_DIR}/generated/kagemusha/version.h @ONLY)
+
+add_library(kagemusha_core STATIC
+  src/util/errors.cpp
+  src/util/hash.cpp
+  src/util/atomic_file.cpp
+  src/util/json_fields.cpp
+  src/acquire/video_source.cpp
+  src/acquire/camera.cpp
+  src/acquire/calibration_io.cpp
+  src/silhouette/background_model.cpp
+  src/silhouette/foreground.cpp
+  src/silhouette/person_region.cpp
+  src/silhouette/silhouette_extractor.cpp
+  src/silhouette/matte_import.cpp
+  src/silhouette/contact_sheet.cpp
+  src/take/take.cpp
+  src/take/take_io.cpp
+  src/pipeline/silhouette_job.cpp
+)
+target_include_directories(kagemusha_core PUBLIC
+  ${CMAKE_CURRENT_SOURCE_DIR}/include
+  ${CMAKE_CURRENT_BINARY_DIR}/generated)
+target_link_libraries(kagemusha_core PUBLIC
+  Eigen3::Eigen ${OpenCV_LIBS} nlohmann_json::nlohmann_json OpenEXR::OpenEXR)
+target_compile_options(kagemusha_core PRIVATE ${KAGEMUSHA_WARNINGS})
+target_compile_definitions(kagemusha_core PUBLIC EIGEN_MPL2_ONLY)
+
+if(KAGEMUSHA_BUILD_TESTS)
+  add_subdirectory(tests)
+endif()
+
+if(KAGEMUSHA_BUILD_PYTHON)
+  add_subdirectory(python)
+endif()

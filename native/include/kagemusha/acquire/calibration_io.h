@@ -1,0 +1,23 @@
+#pragma once
+// Reading and writing the calibration JSON used by the project's shared data and
+// ground-truth renders: {"cameras": [{name, image_size [w,h], K, dist, R, t}]}.
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "kagemusha/acquire/camera.h"
+
+namespace kagemusha {
+
+// Parse calibration JSON text; `origin` names the file in error messages.
+std::vector<CameraModel> parse_calibration(const std::string& json_text, const std::string& origin);
+
+std::vector<CameraModel> read_calibration(const std::filesystem::path& path);
+
+// The camera called `name`; throws InputError listing the names that exist.
+CameraModel select_camera(const std::vector<CameraModel>& cameras, const std::string& name,
+                          const std::string& origin);
+
+std::string calibration_to_json(const std::vector<CameraModel>& cameras);
+
+}  // namespace kagemusha

@@ -1,0 +1,74 @@
+#pragma once
+// Frame-by-frame person masks for static-camera footage.
+//
+// Fast mode: background subtraction at a working resolution (shadow/highlight
+// suppressed), clean-up, the person's components, hysteresis against the
+// previous frame, slow background adaptation, and a full-resolution re-decision
+// in a thin band along the boundary.
+//
+// Colour-propagation mode, for people who barely leave their spot (then a
+// temporal median keeps most of the body in the "background"): the person's
+// colour model and mask are carried from frame to frame with GrabCut, seeded by
+// the previous mask and by motion evidence. See SilhouetteJob for how the two
+// are combined over a clip.
+#include <optional>
+
+#include <opencv2/core.hpp>
+
+#include "kagemusha/silhouette/background_model.h"
+#include "kagemusha/silhouette/foreground.h"
+#include "kagemusha/silhouette/person_region.h"
+
+namespace kagemusha {
+
+struct SilhouetteParams {
+  int work_long_side = 480;      // working resolution: the longer image side, in pixels
+  ForegroundParams foreground;
+  RegionParams region;
+  float keep_threshold = 0.6f;   // score that keeps a pixel that was person in the previous frame
+  float adapt_rate = 0.01f;      // background blending per frame where no person is
+  bool refine_boundary = true;   // full-resolution boundary band
+  int grabcut_iterations = 2;
+};
+
+struct SilhouetteResult {
+  cv::Mat mask;               // full resolution, CV_8U 0/255
+  cv::Rect box;               // full resolution
+  double area_fraction = 0;   // mask pixels / frame pixels
+  double confidence = 0;      // fraction of mask pixels with direct evidence (not filled in)
+  bool found = false;
+  bool second_person = false;
+};
+
+// Working size for a frame: the longer side becomes `long_side` (never upscaled).
+cv::Size working_size(cv::Size frame_size, int long_side);
+
+class SilhouetteExtractor {
+ public:
+  SilhouetteExtractor(const BackgroundModel& full_resolution_background, const SilhouetteParams& params);
+
+  // Fast mode (background subtraction); frames in clip order.
+  SilhouetteResult process(const cv::Mat& frame);
+
+  // Colour-propagation mode: `prior` (working resolution, 0/255, may be empty)
+  // is an independent estimate for this frame, e.g. from a first pass.
+  SilhouetteResult process_propagated(const cv::Mat& frame, const cv::Mat& prior);
+
+  const BackgroundModel& working_background() const { return background_small_; }
+  void reset_track() { previous_small_.release(); previous_box_.reset(); }
+
+ private:
+  cv::Mat select_and_fill(const cv::Mat& binary, SilhouetteResult& result);
+  void finish(const cv::Mat& frame, const cv::Mat& small_mask, const cv::Mat& small_score, bool refine,
+              SilhouetteResult& result);
+
+  SilhouetteParams params_;
+  BackgroundModel background_full_;
+  BackgroundModel background_small_;
+  cv::Size work_size_;
+  cv::Mat previous_small_;           // previous person mask at working resolution
+  std::optional<cv::Rect> previous_box_;
+  cv::Mat fg_model_, bg_model_;      // GrabCut colour models carried between frames
+};
+
+}  // namespace kagemusha

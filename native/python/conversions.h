@@ -1,0 +1,17 @@
+#pragma once
+// Conversions between the core's types and Python objects.
+#include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+
+namespace kagemusha::python {
+
+pybind11::object json_to_python(const nlohmann::json& value);
+nlohmann::json python_to_json(const pybind11::handle& value);
+
+// 8-bit images: HxW (grey) or HxWx3 (BGR), always copied.
+pybind11::array_t<uint8_t> mat_to_array(const cv::Mat& mat);
+cv::Mat array_to_mat(const pybind11::array_t<uint8_t, pybind11::array::c_style | pybind11::array::forcecast>& array);
+
+}  // namespace kagemusha::python

@@ -1,0 +1,472 @@
+#include "kagemusha/pipeline/silhouette_job.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
+#include <deque>
+#include <mutex>
+#include <thread>
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "kagemusha/acquire/video_source.h"
+#include "kagemusha/silhouette/contact_sheet.h"
+#include "kagemusha/silhouette/matte_import.h"
+#include "kagemusha/take/take_io.h"
+#include "kagemusha/util/atomic_file.h"
+#include "kagemusha/util/errors.h"
+#include "kagemusha/util/hash.h"
+#include "kagemusha/version.h"
+
+namespace fs = std::filesystem;
+
+namespace kagemusha {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double seconds_since(Clock::time_point start) {
+  return std::chrono::duration<double>(Clock::now() - start).count();
+}
+
+// Decodes frames on its own thread into a short queue, so decoding and mask
+// extraction overlap on two cores.
+class FrameProducer {
+ public:
+  FrameProducer(VideoSource& video, FrameRange range) : video_(video), range_(range) {
+    video_.seek(range_.begin);
+    thread_ = std::thread([this] { run(); });
+  }
+  ~FrameProducer() {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      stop_ = true;
+    }
+    changed_.notify_all();
+    thread_.join();
+  }
+  // Next frame in order; false at the end. Rethrows a decoding error.
+  bool next(cv::Mat& frame) {
+    std::unique_lock<std::mutex> lock(mutex_);
+    changed_.wait(lock, [this] { return !queue_.empty() || done_; });
+    if (queue_.empty()) {
+      if (error_) std::rethrow_exception(error_);
+      return false;
+    }
+    frame = std::move(queue_.front());
+    queue_.pop_front();
+    changed_.notify_all();
+    return true;
+  }
+
+ private:
+  void run() {
+    try {
+      for (int i = range_.begin; i < range_.end; ++i) {
+        cv::Mat frame;
+        if (!video_.read(frame)) break;
+        std::unique_lock<std::mutex> lock(mutex_);
+        changed_.wait(lock, [this] { return queue_.size() < kDepth || stop_; });
+        if (stop_) return;
+        queue_.push_back(std::move(frame));
+        changed_.notify_all();
+      }
+    } catch (...) {
+      std::lock_guard<std::mutex> lock(mutex_);
+      error_ = std::current_exception();
+    }
+    std::lock_guard<std::mutex> lock(mutex_);
+    done_ = true;
+    changed_.notify_all();
+  }
+
+  static constexpr size_t kDepth = 4;
+  VideoSource& video_;
+  FrameRange range_;
+  std::thread thread_;
+  std::mutex mutex_;
+  std::condition_variable changed_;
+  std::deque<cv::Mat> queue_;
+  bool done_ = false, stop_ = false;
+  std::exception_ptr error_;
+};
+
+bool report(const ProgressCallback& progress, double fraction, const std::string& message) {
+  if (progress && !progress(std::clamp(fraction, 0.0, 1.0), message)) throw Cancelled();
+  return true;
+}
+
+bool is_image_file(const fs::path& p) {
+  std::string e = p.extension().string();
+  std::transform(e.begin(), e.end(), e.begin(), [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
+  return e == ".png" || e == ".jpg" || e == ".jpeg" || e == ".tif" || e == ".tiff" || e == ".bmp" || e == ".exr";
+}
+
+// Frames spread evenly over `range`, decoded in one sequential pass (seeking
+// in long-GOP video costs more than decoding through).
+std::vector<cv::Mat> sample_frames(VideoSource& video, FrameRange range, int wanted) {
+  std::vector<int> picks = contact_sheet_picks(range.size(), std::max(1, wanted));
+  std::vector<cv::Mat> samples;
+  video.seek(range.begin);
+  size_t next = 0;
+  cv::Mat frame;
+  for (int i = 0; i < range.size() && next < picks.size(); ++i) {
+    if (!video.read(frame)) break;
+    if (i == picks[next]) {
+      samples.push_back(frame.clone());
+      ++next;
+    }
+  }
+  return samples;
+}
+
+std::vector<cv::Mat> load_clean_plate(const fs::path& path, cv::Size frame_size, int max_frames) {
+  if (!fs::exists(path)) throw FileError("clean plate '" + path.string() + "' does not exist");
+  std::vector<cv::Mat> frames;
+  if (is_image_file(path)) {
+    cv::Mat plate = cv::imread(path.string(), cv::IMREAD_COLOR);
+    if (plate.empty()) throw FormatError(path.string(), "", "clean plate is not a readable image");
+    frames.push_back(plate);
+  } else {
+    VideoSource plate_video(path);
+    frames = sample_frames(plate_video, FrameRange{0, plate_video.info().frame_count}, max_frames);
+  }
+  if (frames[0].size() != frame_size)
+    throw InputError("clean plate '" + path.string() + "' is " + std::to_string(frames[0].cols) + "x" +
+                     std::to_string(frames[0].rows) + " but the video is " + std::to_string(frame_size.width) + "x" +
+                     std::to_string(frame_size.height) + ": it must come from the same camera and resolution");
+  return frames;
+}
+
+struct ModeDecision {
+  std::string mode;
+  std::string reason;
+};
+
+// A temporal median only works if the person leaves every pixel for more than
+// half the clip. Run the fast path over the samples and measure how far the
+// person travels relative to their own size: someone who stays on one spot
+// (lunging, dancing in place) needs colour propagation instead.
+ModeDecision decide_mode(const std::vector<cv::Mat>& samples, const BackgroundModel& background,
+                         const SilhouetteParams& params) {
+  SilhouetteParams probe_params = params;
+  probe_params.refine_boundary = false;
+  probe_params.adapt_rate = 0;
+  SilhouetteExtractor probe(background, probe_params);
+  std::vector<cv::Rect> boxes;
+  for (const auto& f : samples) {
+    probe.reset_track();
+    const SilhouetteResult r = probe.process(f);
+    if (r.found) boxes.push_back(r.box);
+  }
+  if (boxes.size() < samples.size() / 3) return {"propagate", "the median background finds a person in too few frames"};
+  std::vector<double> widths, cxs;
+  for (const auto& b : boxes) {
+    widths.push_back(b.width);
+    cxs.push_back(b.x + b.width / 2.0);
+  }
+  std::nth_element(widths.begin(), widths.begin() + static_cast<long>(widths.size() / 2), widths.end());
+  const double width = widths[widths.size() / 2];
+  const auto [lo, hi] = std::minmax_element(cxs.begin(), cxs.end());
+  const double travel = (*hi - *lo) / std::max(1.0, width);
+  if (travel < 2.0)
+    return {"propagate", "the person travels only " + std::to_string(travel).substr(0, 4) +
+                             " body widths, so the median background holds part of them"};
+  return {"fast", "the person travels " + std::to_string(travel).substr(0, 4) + " body widths"};
+}
+
+struct FrameOutcome {
+  SilhouetteResult result;
+  cv::Mat small_mask;
+};
+
+// Colour propagation as two passes. Pass 1 follows the person with GrabCut;
+// its masks say, for every sampled frame, which pixels certainly show the
+// background, so pass 2 can rebuild a person-free background ("completed
+// plate") and subtract it like a clean plate. Pixels the person never left in
+// any sample keep the pass-1 answer.
+class PropagationPlanner {
+ public:
+  PropagationPlanner(const BackgroundModel& median, const SilhouetteParams& params) : extractor_(median, params) {}
+
+  cv::Mat pass_one(const cv::Mat& frame) {
+    SilhouetteResult r = extractor_.process_propagated(frame, cv::Mat());
+    cv::Mat small;
+    cv::resize(r.mask, small, extractor_.working_background().size(), 0, 0, cv::INTER_AREA);
+    return small >= 128;
+  }
+
+  const BackgroundModel& working_background() const { return extractor_.working_background(); }
+
+ private:
+  SilhouetteExtractor extractor_;
+};
+
+BackgroundModel complete_background(const std::vector<cv::Mat>& small_frames, const std::vector<cv::Mat>& person_masks,
+                                    const BackgroundModel& median_small, cv::Mat& known) {
+  const cv::Size size = median_small.size();
+  cv::Mat colour = median_small.colour().clone();
+  known = cv::Mat::zeros(size, CV_8U);
+  std::vector<cv::Mat> clear(small_frames.size());
+  for (size_t i = 0; i < small_frames.size(); ++i) {
+    cv::Mat grown;
+    cv::dilate(person_masks[i], grown, cv::getStructuringElement(cv::MORPH_ELLIPSE, {7, 7}));
+    clear[i] = grown == 0;
+  }
+  for (int y = 0; y < size.height; ++y) {
+    std::vector<float> values[3];
+    for (int x = 0; x < size.width; ++x) {
+      for (auto& v : values) v.clear();
+      for (size_t i = 0; i < small_frames.size(); ++i) {
+        if (!clear[i].at<uchar>(y, x)) continue;
+        const cv::Vec3b p = small_frames[i].at<cv::Vec3b>(y, x);
+        for (int c = 0; c < 3; ++c) values[c].push_back(p[c]);
+      }
+      if (values[0].size() < 2) continue;
+      for (int c = 0; c < 3; ++c) {
+        auto mid = values[c].begin() + static_cast<long>(values[c].size() / 2);
+        std::nth_element(values[c].begin(), mid, values[c].end());
+        colour.at<cv::Vec3f>(y, x)[c] = *mid;
+      }
+      known.at<uchar>(y, x) = 255;
+    }
+  }
+  cv::Mat plate;
+  colour.convertTo(plate, CV_8UC3);
+  BackgroundModel completed = BackgroundModel::from_plate({plate});
+  return completed;
+}
+
+FrameQuality quality_of(const SilhouetteResult& r) {
+  FrameQuality q;
+  q.person_found = r.found;
+  q.mask_area = r.area_fraction;
+  q.mask_confidence = r.confidence;
+  if (!r.found) q.flags.push_back("no_person");
+  if (r.second_person) q.flags.push_back("second_person");
+  return q;
+}
+
+nlohmann::json settings_json(const SilhouetteJobOptions& o, const std::string& mode_used) {
+  return {{"mode_requested", o.mode},
+          {"mode_used", mode_used},
+          {"clean_plate", o.clean_plate.string()},
+          {"mattes", o.mattes},
+          {"median_samples", o.median_samples},
+          {"work_long_side", o.params.work_long_side},
+          {"threshold_sigmas", o.params.foreground.threshold_sigmas},
+          {"min_difference", o.params.foreground.min_difference},
+          {"refine_boundary", o.params.refine_boundary},
+          {"adapt_rate", o.params.adapt_rate}};
+}
+
+Take new_take(const SilhouetteJobOptions& o, VideoSource& video, FrameRange range) {
+  Take take;
+  take.software_version = kVersion;
+  take.created_utc = utc_now_iso8601();
+  take.source.path = fs::absolute(o.video).string();
+  take.source.sha256 = sha256_file(o.video);
+  take.source.size_bytes = static_cast<long long>(fs::file_size(o.video));
+  take.source.video = video.info();
+  take.frame_range = range;
+  take.fps = video.info().fps;
+  if (o.camera) {
+    take.camera = *o.camera;
+    if (take.camera.width != video.info().width || take.camera.height != video.info().height)
+      throw InputError("camera '" + take.camera.name + "' is calibrated for " + std::to_string(take.camera.width) +
+                       "x" + std::to_string(take.camera.height) + " but the video is " +
+                       std::to_string(video.info().width) + "x" + std::to_string(video.info().height));
+  } else {
+    take.camera = CameraModel::default_guess(video.info().width, video.info().height);
+  }
+  return take;
+}
+
+}  // namespace
+
+nlohmann::json SilhouetteJobReport::to_json() const {
+  return {{"frames", frames},
+          {"mode_used", mode_used},
+          {"background", background},
+          {"seconds", seconds},
+          {"frames_per_second", frames_per_second},
+          {"frames_without_person", frames_without_person},
+          {"frames_with_second_person", frames_with_second_person},
+          {"mean_mask_area", mean_mask_area},
+          {"warnings", warnings}};
+}
+
+SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const ProgressCallback& progress) {
+  const auto start = Clock::now();
+  if (o.output_take.empty()) throw InputError("no output take folder given (-o TAKE)");
+  if (o.mode != "auto" && o.mode != "fast" && o.mode != "propagate")
+    throw InputError("mode '" + o.mode + "' is unknown: use auto, fast or propagate");
+  VideoSource video(o.video);
+  const FrameRange range = (o.frames.empty() ? FrameRange{} : FrameRange::parse(o.frames)).resolved(video.info().frame_count);
+  const cv::Size frame_size(video.info().width, video.info().height);
+  Take take = new_take(o, video, range);
+  SilhouetteJobReport rep;
+  report(progress, 0.0, "reading " + o.video.filename().string());
+
+  // Background, or the user's mattes.
+  std::optional<BackgroundModel> background;
+  std::vector<fs::path> matte_files;
+  std::vector<cv::Mat> samples;
+  if (!o.mattes.empty()) {
+    matte_files = list_matte_files(o.mattes, range.begin, range.size());
+    rep.mode_used = "mattes";
+    rep.background = "none";
+  } else if (!o.clean_plate.empty()) {
+    background = BackgroundModel::from_plate(load_clean_plate(o.clean_plate, frame_size, o.median_samples));
+    rep.background = "clean_plate";
+    rep.mode_used = "fast";
+  } else {
+    report(progress, 0.01, "sampling frames for the background");
+    samples = sample_frames(video, range, std::min(o.median_samples, range.size()));
+    background = BackgroundModel::from_median(samples);
+    rep.background = "median";
+    rep.mode_used = o.mode == "auto" ? "" : o.mode;
+  }
+  if (background && rep.mode_used.empty()) {
+    const ModeDecision d = decide_mode(samples, *background, o.params);
+    rep.mode_used = d.mode;
+    rep.warnings.push_back("mode " + d.mode + ": " + d.reason);
+  } else if (background && o.clean_plate.empty() == false && o.mode == "propagate") {
+    rep.mode_used = "propagate";
+  }
+
+  // Colour propagation needs its first pass and a completed background.
+  std::vector<cv::Mat> pass_one_masks;
+  cv::Mat never_seen_background;
+  if (rep.mode_used == "propagate") {
+    PropagationPlanner planner(*background, o.params);
+    std::vector<cv::Mat> small_frames, small_masks;
+    const std::vector<int> picks = contact_sheet_picks(range.size(), std::min(range.size(), 60));
+    FrameProducer producer(video, range);
+    cv::Mat frame;
+    size_t next_pick = 0;
+    for (int i = 0; producer.next(frame); ++i) {
+      cv::Mat mask = planner.pass_one(frame);
+      if (next_pick < picks.size() && picks[next_pick] == i) {
+        cv::Mat small;
+        cv::resize(frame, small, mask.size(), 0, 0, cv::INTER_AREA);
+        small_frames.push_back(small);
+        small_masks.push_back(mask);
+        ++next_pick;
+      }
+      pass_one_masks.push_back(mask);
+      report(progress, 0.05 + 0.45 * (i + 1) / range.size(), "following the person, frame " + std::to_string(i + 1) + "/" + std::to_string(range.size()));
+    }
+    cv::Mat known;
+    const BackgroundModel completed = complete_background(small_frames, small_masks, planner.working_background(), known);
+    never_seen_background = known == 0;
+    background = completed.resized(frame_size);
+  }
+
+  // Main pass: one mask per frame into the staging take.
+  std::vector<ContactSheetTile> sheet;
+  const std::vector<int> sheet_picks = contact_sheet_picks(range.size(), o.contact_sheet_tiles);
+  size_t next_sheet = 0;
+  double area_sum = 0;
+  auto write_payload = [&](const fs::path& staging) {
+    std::optional<SilhouetteExtractor> extractor;
+    SilhouetteParams params = o.params;
+    if (background) extractor.emplace(*background, params);
+    FrameProducer producer(video, range);
+    cv::Mat frame;
+    for (int i = 0; producer.next(frame); ++i) {
+      SilhouetteResult r;
+      if (!matte_files.empty()) {
+        r.mask = read_matte(matte_files[static_cast<size_t>(i)], frame_size);
+        r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
+        r.found = r.area_fraction > 0;
+        r.confidence = 1.0;
+      } else {
+        r = extractor->process(frame);
+        if (!pass_one_masks.empty()) {
+          // Where no sample ever showed the background, trust the first pass.
+          cv::Mat fill = pass_one_masks[static_cast<size_t>(i)] & never_seen_background;
+          if (cv::countNonZero(fill) > 0) {
+            cv::Mat up;
+            cv::resize(fill, up, frame_size, 0, 0, cv::INTER_LINEAR);
+            r.mask |= up >= 128;
+            fill_holes(r.mask);
+            r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
+            r.found = r.found || r.area_fraction > 0;
+          }
+        }
+      }
+      const int index = range.begin + i;
+      TakeFrame tf;
+      tf.index = index;
+      tf.mask = mask_relative_path(index);
+      tf.quality = quality_of(r);
+      write_mask_png(staging / tf.mask, r.mask);
+      take.frames.push_back(tf);
+      rep.frames_without_person += r.found ? 0 : 1;
+      rep.frames_with_second_person += r.second_person ? 1 : 0;
+      area_sum += r.area_fraction;
+      if (next_sheet < sheet_picks.size() && sheet_picks[next_sheet] == i) {
+        sheet.push_back({frame.clone(), r.mask.clone(), "frame " + std::to_string(index)});
+        ++next_sheet;
+      }
+      const double base = rep.mode_used == "propagate" ? 0.5 : 0.05;
+      report(progress, base + (0.97 - base) * (i + 1) / range.size(),
+             "masks: frame " + std::to_string(i + 1) + "/" + std::to_string(range.size()));
+    }
+    if (static_cast<int>(take.frames.size()) != range.size())
+      throw VideoError("'" + o.video.string() + "' ended after " + std::to_string(take.frames.size()) +
+                       " of the requested " + std::to_string(range.size()) + " frames");
+    rep.frames = static_cast<int>(take.frames.size());
+    rep.mean_mask_area = area_sum / std::max(1, rep.frames);
+    if (rep.frames_without_person > rep.frames / 2)
+      throw InputError("no person found in " + std::to_string(rep.frames_without_person) + " of " +
+                       std::to_string(rep.frames) +
+                       " frames: is the camera static and the person in view? A clean plate (--clean-plate) helps");
+    if (rep.frames_with_second_person > rep.frames / 4)
+      rep.warnings.push_back("a second person-sized region was seen in " + std::to_string(rep.frames_with_second_person) +
+                             " frames; only the main person is kept");
+    const cv::Mat contact = make_contact_sheet(sheet, 6, 270);
+    if (!cv::imwrite((staging / "contact_sheet.png").string(), contact))
+      throw FileError("cannot write the contact sheet");
+    rep.seconds = seconds_since(start);
+    rep.frames_per_second = rep.frames / std::max(1e-9, rep.seconds);
+    TakeStage stage;
+    stage.name = "silhouettes";
+    stage.software_version = kVersion;
+    stage.settings = settings_json(o, rep.mode_used);
+    stage.seconds = rep.seconds;
+    stage.finished_utc = utc_now_iso8601();
+    stage.summary = rep.to_json();
+    take.stages.push_back(stage);
+    take.warnings = rep.warnings;
+    const nlohmann::json manifest = take_to_json(take);
+    take_from_json(manifest, (o.output_take / kTakeManifestName).string());  // never write what we cannot read back
+    write_file_atomic(staging / kTakeManifestName, manifest.dump(1) + "\n");
+  };
+  replace_directory_atomic(o.output_take, write_payload);
+  report(progress, 1.0, "done: " + std::to_string(rep.frames) + " masks");
+  return rep;
+}
+
+void write_take_contact_sheet(const fs::path& take_dir, const fs::path& png_path, int tiles) {
+  const Take take = read_take(take_dir);
+  VideoSource video(take.source.path);
+  std::vector<ContactSheetTile> sheet;
+  const std::vector<int> picks = contact_sheet_picks(static_cast<int>(take.frames.size()), tiles);
+  for (int pick : picks) {
+    const TakeFrame& f = take.frames[static_cast<size_t>(pick)];
+    video.seek(f.index);
+    cv::Mat frame;
+    if (!video.read(frame)) throw VideoError("cannot read frame " + std::to_string(f.index) + " of the source video");
+    cv::Mat mask = f.mask.empty() ? cv::Mat() : read_mask_png(take_dir / f.mask);
+    sheet.push_back({frame, mask, "frame " + std::to_string(f.index)});
+  }
+  const std::string tmp = png_path.string() + ".tmp.png";
+  if (!cv::imwrite(tmp, make_contact_sheet(sheet, 6, 270))) throw FileError("cannot write '" + png_path.string() + "'");
+  fs::rename(tmp, png_path);
+}
+
+}  // namespace kagemusha

@@ -1,0 +1,100 @@
+#include "kagemusha/silhouette/person_region.h"
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include <opencv2/imgproc.hpp>
+
+namespace kagemusha {
+namespace {
+
+cv::Mat disc(int radius) {
+  return cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * radius + 1, 2 * radius + 1));
+}
+
+struct Component {
+  int label = 0;
+  cv::Rect box;
+  double area = 0;
+};
+
+double gap_between(const cv::Rect& a, const cv::Rect& b) {
+  const int dx = std::max({0, a.x - (b.x + b.width), b.x - (a.x + a.width)});
+  const int dy = std::max({0, a.y - (b.y + b.height), b.y - (a.y + a.height)});
+  return std::hypot(dx, dy);
+}
+
+// Favour the component that continues the previous frame's person; size breaks ties.
+double continuity_score(const Component& c, const std::optional<cv::Rect>& previous) {
+  if (!previous || previous->empty()) return c.area;
+  const double overlap = (c.box & *previous).area();
+  return overlap * 10.0 + c.area;
+}
+
+}  // namespace
+
+cv::Mat clean_mask(const cv::Mat& binary, const RegionParams& params) {
+  cv::Mat out;
+  if (params.open_radius > 0)
+    cv::morphologyEx(binary, out, cv::MORPH_OPEN, disc(params.open_radius));
+  else
+    out = binary.clone();
+  if (params.close_radius > 0) cv::morphologyEx(out, out, cv::MORPH_CLOSE, disc(params.close_radius));
+  return out;
+}
+
+void fill_holes(cv::Mat& mask) {
+  // Flood the background from a one-pixel frame around the image; whatever
+  // background it cannot reach is a hole.
+  cv::Mat padded;
+  cv::copyMakeBorder(mask, padded, 1, 1, 1, 1, cv::BORDER_CONSTANT, cv::Scalar(0));
+  cv::floodFill(padded, cv::Point(0, 0), cv::Scalar(128));
+  cv::Mat holes = padded(cv::Rect(1, 1, mask.cols, mask.rows)) == 0;
+  mask.setTo(255, holes);
+}
+
+PersonSelection select_person(const cv::Mat& mask, const std::optional<cv::Rect>& previous_box,
+                              const RegionParams& params) {
+  PersonSelection result;
+  result.mask = cv::Mat::zeros(mask.size(), CV_8U);
+  cv::Mat labels, stats, centroids;
+  const int n = cv::connectedComponentsWithStats(mask, labels, stats, centroids, 8, CV_32S);
+  const double min_area = params.min_person_fraction * mask.total();
+  std::vector<Component> components;
+  for (int i = 1; i < n; ++i) {
+    Component c{i,
+                {stats.at<int>(i, cv::CC_STAT_LEFT), stats.at<int>(i, cv::CC_STAT_TOP),
+                 stats.at<int>(i, cv::CC_STAT_WIDTH), stats.at<int>(i, cv::CC_STAT_HEIGHT)},
+                static_cast<double>(stats.at<int>(i, cv::CC_STAT_AREA))};
+    components.push_back(c);
+  }
+  auto best = std::max_element(components.begin(), components.end(), [&](const auto& a, const auto& b) {
+    return continuity_score(a, previous_box) < continuity_score(b, previous_box);
+  });
+  if (best == components.end() || best->area < min_area) return result;
+
+  const Component person = *best;
+  const double attach_px = params.attach_distance * std::max(person.box.height, person.box.width);
+  cv::Rect box = person.box;
+  double area = person.area;
+  std::vector<int> keep = {person.label};
+  for (const auto& c : components) {
+    if (c.label == person.label) continue;
+    const bool near = gap_between(c.box, person.box) <= attach_px;
+    if (near && c.area >= params.attach_min_area * person.area) {
+      keep.push_back(c.label);
+      box |= c.box;
+      area += c.area;
+    } else if (!near && c.area >= params.second_person_ratio * person.area && c.area >= min_area) {
+      result.second_person = true;
+    }
+  }
+  for (int label : keep) result.mask.setTo(255, labels == label);
+  result.box = box;
+  result.area = area;
+  result.found = true;
+  return result;
+}
+
+}  // namespace kagemusha

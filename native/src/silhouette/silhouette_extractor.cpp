@@ -1,0 +1,163 @@
+#include "kagemusha/silhouette/silhouette_extractor.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include <opencv2/imgproc.hpp>
+
+#include "kagemusha/util/errors.h"
+
+namespace kagemusha {
+namespace {
+
+cv::Mat disc(int radius) {
+  radius = std::max(radius, 1);
+  return cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * radius + 1, 2 * radius + 1));
+}
+
+cv::Mat dilated(const cv::Mat& m, int radius) {
+  cv::Mat out;
+  cv::dilate(m, out, disc(radius));
+  return out;
+}
+
+cv::Mat eroded(const cv::Mat& m, int radius) {
+  cv::Mat out;
+  cv::erode(m, out, disc(radius));
+  return out;
+}
+
+cv::Rect scale_rect(const cv::Rect& r, double sx, double sy, cv::Size bounds) {
+  cv::Rect out(static_cast<int>(std::floor(r.x * sx)), static_cast<int>(std::floor(r.y * sy)),
+               static_cast<int>(std::ceil(r.width * sx)), static_cast<int>(std::ceil(r.height * sy)));
+  return out & cv::Rect(0, 0, bounds.width, bounds.height);
+}
+
+double evidence_fraction(const cv::Mat& mask, const cv::Mat& score) {
+  const double area = cv::countNonZero(mask);
+  if (area <= 0) return 0.0;
+  cv::Mat direct = (score > 1.0f) & mask;
+  return cv::countNonZero(direct) / area;
+}
+
+}  // namespace
+
+cv::Size working_size(cv::Size frame_size, int long_side) {
+  const int longer = std::max(frame_size.width, frame_size.height);
+  if (longer <= long_side) return frame_size;
+  const double s = static_cast<double>(long_side) / longer;
+  return {std::max(1, static_cast<int>(std::lround(frame_size.width * s))),
+          std::max(1, static_cast<int>(std::lround(frame_size.height * s)))};
+}
+
+SilhouetteExtractor::SilhouetteExtractor(const BackgroundModel& full_resolution_background,
+                                         const SilhouetteParams& params)
+    : params_(params), background_full_(full_resolution_background) {
+  if (background_full_.size().width < 16 || background_full_.size().height < 16)
+    throw InputError("frames of " + std::to_string(background_full_.size().width) + "x" +
+                     std::to_string(background_full_.size().height) +
+                     " are too small to find a person in (need at least 16x16; 240 px high or more works well)");
+  work_size_ = working_size(background_full_.size(), params_.work_long_side);
+  background_small_ = background_full_.resized(work_size_);
+}
+
+cv::Mat SilhouetteExtractor::select_and_fill(const cv::Mat& binary, SilhouetteResult& result) {
+  cv::Mat cleaned = clean_mask(binary, params_.region);
+  PersonSelection person = select_person(cleaned, previous_box_, params_.region);
+  result.found = person.found;
+  result.second_person = person.second_person;
+  if (person.found) fill_holes(person.mask);
+  return person.mask;
+}
+
+void SilhouetteExtractor::finish(const cv::Mat& frame, const cv::Mat& small_mask, const cv::Mat& small_score,
+                                 bool refine, SilhouetteResult& result) {
+  previous_small_ = small_mask.clone();
+  if (result.found) {
+    previous_box_ = cv::boundingRect(small_mask);
+  } else {
+    previous_box_.reset();
+  }
+  result.confidence = evidence_fraction(small_mask, small_score);
+
+  cv::Mat up;
+  cv::resize(small_mask, up, frame.size(), 0, 0, cv::INTER_LINEAR);
+  cv::Mat full = up >= 128;
+  if (refine && params_.refine_boundary && frame.size() != work_size_ && result.found) {
+    // The interpolated transition zone marks where the low-resolution answer is
+    // uncertain; widen it a little and decide those pixels at full resolution.
+    cv::Mat band = (up > 0) & (up < 255);
+    cv::dilate(band, band, disc(1));
+    refine_in_band(frame, background_full_, params_.foreground, band, params_.keep_threshold, full);
+    cv::morphologyEx(full, full, cv::MORPH_OPEN, disc(1));
+  }
+  result.mask = full;
+  const double sx = static_cast<double>(frame.cols) / work_size_.width;
+  const double sy = static_cast<double>(frame.rows) / work_size_.height;
+  result.box = result.found ? scale_rect(*previous_box_, sx, sy, frame.size()) : cv::Rect();
+  result.area_fraction = static_cast<double>(cv::countNonZero(full)) / static_cast<double>(full.total());
+}
+
+SilhouetteResult SilhouetteExtractor::process(const cv::Mat& frame) {
+  if (frame.size() != background_full_.size())
+    throw InputError("frame size " + std::to_string(frame.cols) + "x" + std::to_string(frame.rows) +
+                     " differs from the background's; is the clean plate from this camera?");
+  cv::Mat small;
+  cv::resize(frame, small, work_size_, 0, 0, cv::INTER_AREA);
+  const cv::Mat score = foreground_score(small, background_small_, params_.foreground);
+
+  // Hysteresis: next to last frame's person a weaker difference suffices, which
+  // keeps body parts that briefly match the background from flickering out.
+  cv::Mat binary = score > 1.0f;
+  if (!previous_small_.empty()) binary |= (score > params_.keep_threshold) & dilated(previous_small_, 2);
+
+  SilhouetteResult result;
+  const cv::Mat mask = select_and_fill(binary, result);
+  if (params_.adapt_rate > 0) {
+    const cv::Mat near_person = dilated(mask, std::max(3, work_size_.height / 40));
+    background_small_.adapt(small, near_person | (score > params_.keep_threshold), params_.adapt_rate);
+  }
+  finish(frame, mask, score, true, result);
+  return result;
+}
+
+SilhouetteResult SilhouetteExtractor::process_propagated(const cv::Mat& frame, const cv::Mat& prior) {
+  cv::Mat small;
+  cv::resize(frame, small, work_size_, 0, 0, cv::INTER_AREA);
+  const cv::Mat score = foreground_score(small, background_small_, params_.foreground);
+  SilhouetteResult result;
+
+  cv::Mat seed = previous_small_;
+  if (seed.empty() || cv::countNonZero(seed) == 0) seed = prior;
+  if (seed.empty() || cv::countNonZero(seed) == 0) {
+    cv::Mat mask = select_and_fill(score > 1.0f, result);
+    finish(frame, mask, score, false, result);
+    return result;
+  }
+  const cv::Rect seed_box = cv::boundingRect(seed);
+  const int size = std::max(seed_box.height, seed_box.width);
+  const int far = std::max(3, size / 10), near = std::max(1, size / 50), core = std::max(2, size / 20);
+
+  // GrabCut labels: certain background far from the person, uncertain around
+  // the previous outline, certain person deep inside it.
+  cv::Mat labels(work_size_, CV_8U, cv::Scalar(cv::GC_BGD));
+  labels.setTo(cv::GC_PR_BGD, dilated(seed, far));
+  labels.setTo(cv::GC_PR_FGD, dilated(seed, near));
+  if (!prior.empty()) labels.setTo(cv::GC_PR_FGD, prior & dilated(seed, far));
+  labels.setTo(cv::GC_FGD, eroded(seed, core));
+
+  const cv::Rect roi = cv::boundingRect(dilated(seed, far + 2));
+  cv::Mat roi_labels = labels(roi).clone();
+  cv::Mat bg_model, fg_model;
+  cv::grabCut(small(roi), roi_labels, cv::Rect(), bg_model, fg_model, params_.grabcut_iterations,
+              cv::GC_INIT_WITH_MASK);
+  cv::Mat binary = cv::Mat::zeros(work_size_, CV_8U);
+  cv::Mat roi_fg = (roi_labels == cv::GC_FGD) | (roi_labels == cv::GC_PR_FGD);
+  roi_fg.copyTo(binary(roi));
+
+  const cv::Mat mask = select_and_fill(binary, result);
+  finish(frame, mask, score, false, result);
+  return result;
+}
+
+}  // namespace kagemusha
