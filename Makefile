@@ -1,0 +1,50 @@
+# kagemusha — the two commands of the README:
+#   make demo   installs what is missing, builds, and runs the main job on the default input
+#   make test   installs what is missing, builds, and runs the whole test suite
+# Everything runs with Debian's /usr/bin/python3: the interpreter Blender embeds.
+
+PYTHON    ?= /usr/bin/python3
+BUILD     ?= build
+JOBS      ?= $(shell nproc)
+VIDEO     ?=
+DEMO_DIR  ?= $(BUILD)/demo
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: all deps build test test-native test-python demo clean addon
+
+all: build
+
+deps:
+	@tools/install_deps.sh
+
+$(BUILD)/CMakeCache.txt: CMakeLists.txt native/CMakeLists.txt native/tests/CMakeLists.txt native/python/CMakeLists.txt | deps
+	cmake -S . -B $(BUILD) -DCMAKE_BUILD_TYPE=Release -DKAGEMUSHA_PYTHON=$(PYTHON)
+
+build: deps $(BUILD)/CMakeCache.txt
+	cmake --build $(BUILD) -j$(JOBS)
+
+test-native: build
+	cd $(BUILD) && ctest --output-on-failure -j$(JOBS)
+
+test-python: build
+	$(PYTHON) -m pytest -q tests
+
+test: test-native test-python
+
+addon: build
+	$(PYTHON) tools/package_addon.py
+
+# Default input: a short clip Blender renders of the project's own procedural
+# scene (needs nothing outside the repository). VIDEO=path runs on your footage.
+demo: build
+ifeq ($(VIDEO),)
+	bench/groundtruth --actor procedural --frames 0:48 --fps 24 --size 640x360 --cameras 1 -o $(DEMO_DIR)/input
+	./kagemusha silhouettes $(DEMO_DIR)/input/cam1.mp4 -o $(DEMO_DIR)/take
+else
+	./kagemusha silhouettes "$(VIDEO)" -o $(DEMO_DIR)/take
+endif
+	./kagemusha info $(DEMO_DIR)/take
+	@echo "demo: contact sheet at $(DEMO_DIR)/take/contact_sheet.png"
+
+clean:
+	rm -rf $(BUILD)

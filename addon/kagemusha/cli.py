@@ -1,0 +1,187 @@
+"""Headless front end of the kagemusha pipeline (no bpy here).
+
+Each verb is a thin wrapper over the native module; errors from it become a
+one-line message on stderr and exit status 2, so batch scripts can rely on the
+exit code. Long jobs draw a progress line on stderr.
+"""
+import argparse
+import json
+import os
+import sys
+import time
+
+EXIT_BAD_INPUT = 2
+EXIT_MISSING_NATIVE = 3
+
+
+def _native():
+    try:
+        import kagemusha_native
+    except ImportError as exc:
+        sys.stderr.write(
+            "kagemusha: the native module kagemusha_native is not built or does not load "
+            f"({exc}).\nRun `make build` in the kagemusha checkout first.\n"
+        )
+        sys.exit(EXIT_MISSING_NATIVE)
+    return kagemusha_native
+
+
+class ProgressLine:
+    """Rewrites one stderr line at most 10 times a second on a terminal; in a
+    log (CI, batch jobs) prints a plain line every 10 %."""
+
+    def __init__(self, enabled):
+        self.enabled = enabled
+        self.interactive = sys.stderr.isatty()
+        self.last = 0.0
+        self.last_decile = -1
+
+    def __call__(self, fraction, message):
+        if self.enabled and not self.interactive:
+            decile = int(fraction * 10)
+            if decile != self.last_decile:
+                self.last_decile = decile
+                sys.stderr.write(f"kagemusha: {fraction * 100:5.1f}%  {message}\n")
+            return True
+        now = time.monotonic()
+        if self.enabled and (now - self.last > 0.1 or fraction >= 1.0):
+            self.last = now
+            bar = "#" * int(fraction * 30)
+            sys.stderr.write(f"\r[{bar:<30}] {fraction * 100:5.1f}%  {message[:60]:<60}")
+            if fraction >= 1.0:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+        return True
+
+
+def cmd_silhouettes(args):
+    native = _native()
+    output = os.path.abspath(args.output)
+    report = native.extract_silhouettes(
+        args.video,
+        output,
+        frames=args.frames or "",
+        clean_plate=args.clean_plate or "",
+        mattes=args.mattes or "",
+        calibration=args.calib or "",
+        camera=args.camera or "",
+        mode=args.mode,
+        work_long_side=args.work_size,
+        refine_boundary=not args.no_refine,
+        progress=ProgressLine(not args.quiet),
+    )
+    for warning in report.get("warnings", []):
+        sys.stderr.write(f"kagemusha: note: {warning}\n")
+    print(json.dumps({"take": output, **report}, indent=1))
+    return 0
+
+
+def take_summary(manifest):
+    """The JSON summary `info` prints: what a user or a script wants first."""
+    frames = manifest["frames"]
+    flagged = {}
+    for frame in frames:
+        for flag in frame["quality"]["flags"]:
+            flagged.setdefault(flag, []).append(frame["index"])
+    return {
+        "format_version": manifest["format_version"],
+        "source": manifest["source"]["path"],
+        "frames": len(frames),
+        "frame_range": [manifest["frame_range"]["begin"], manifest["frame_range"]["end"]],
+        "fps": manifest["fps"],
+        "size": [manifest["source"]["width"], manifest["source"]["height"]],
+        "camera": {"name": manifest["camera"]["name"], "source": manifest["camera"]["source"]},
+        "stages": {s["name"]: {"seconds": round(s["seconds"], 3), **s["settings"]} for s in manifest["stages"]},
+        "frames_flagged": {flag: len(idx) for flag, idx in flagged.items()},
+        "reinitialised_frames": flagged.get("reinitialised", []),
+        "warnings": manifest["warnings"],
+    }
+
+
+def cmd_info(args):
+    native = _native()
+    print(json.dumps(take_summary(native.read_take(args.take)), indent=1))
+    return 0
+
+
+def cmd_validate(args):
+    native = _native()
+    problems = native.validate_take(args.take)
+    for p in problems:
+        sys.stderr.write(f"kagemusha: {p}\n")
+    if not problems:
+        print(f"{args.take}: valid kagemusha take")
+    return 0 if not problems else EXIT_BAD_INPUT
+
+
+def cmd_contact_sheet(args):
+    native = _native()
+    native.write_contact_sheet(args.take, os.path.abspath(args.output), args.tiles)
+    print(os.path.abspath(args.output))
+    return 0
+
+
+def cmd_probe(args):
+    native = _native()
+    reader = native.VideoReader(args.video)
+    print(json.dumps(reader.info, indent=1))
+    return 0
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="kagemusha", description="Digital doubles from ordinary video.")
+    verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+
+    p = verbs.add_parser("silhouettes", help="find the person in every frame; writes a take with masks")
+    p.add_argument("video")
+    p.add_argument("-o", "--output", required=True, metavar="TAKE", help="take folder to write (replaced atomically)")
+    p.add_argument("--frames", metavar="A:B", help="source frames A..B-1 (default: all)")
+    p.add_argument("--clean-plate", metavar="FILE", help="image or video of the empty scene from the same camera")
+    p.add_argument("--mattes", metavar="DIR|PATTERN", help="use your own mattes (PNG/EXR sequence) instead")
+    p.add_argument("--calib", metavar="FILE", help="calibration JSON ({cameras: [...]})")
+    p.add_argument("--camera", metavar="NAME", help="camera name in --calib")
+    p.add_argument("--mode", choices=["auto", "fast", "propagate"], default="auto",
+                   help="auto (default) picks fast background subtraction or colour propagation for people "
+                        "who stay on one spot")
+    p.add_argument("--work-size", type=int, default=480, metavar="PX", help="working resolution, longer side")
+    p.add_argument("--no-refine", action="store_true", help="skip the full-resolution boundary refinement")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
+    p.set_defaults(run=cmd_silhouettes)
+
+    p = verbs.add_parser("info", help="JSON summary of a take")
+    p.add_argument("take")
+    p.set_defaults(run=cmd_info)
+
+    p = verbs.add_parser("validate", help="check a take folder against the take format")
+    p.add_argument("take")
+    p.set_defaults(run=cmd_validate)
+
+    p = verbs.add_parser("contact-sheet", help="PNG grid of frames with their masks")
+    p.add_argument("take")
+    p.add_argument("-o", "--output", required=True, metavar="PNG")
+    p.add_argument("--tiles", type=int, default=12)
+    p.set_defaults(run=cmd_contact_sheet)
+
+    p = verbs.add_parser("probe", help="print a video's frame count, fps, size and rotation")
+    p.add_argument("video")
+    p.set_defaults(run=cmd_probe)
+    return parser
+
+
+def main(argv):
+    args = build_parser().parse_args(argv)
+    native_errors = ()
+    try:
+        import kagemusha_native
+
+        native_errors = (kagemusha_native.Error,)
+    except ImportError:
+        pass
+    try:
+        return args.run(args)
+    except native_errors as exc:
+        sys.stderr.write(f"\nkagemusha {args.verb}: error: {exc}\n")
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        sys.stderr.write("\nkagemusha: interrupted; nothing was written\n")
+        return 130

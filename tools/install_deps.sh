@@ -1,0 +1,24 @@
+#!/bin/sh
+# Installs kagemusha's build and test dependencies from Debian 12 packages.
+# Does nothing (and needs no root) when they are all present already.
+set -eu
+PACKAGES="build-essential cmake pkg-config git blender ffmpeg \
+  pybind11-dev libeigen3-dev libopencv-dev libopenexr-dev nlohmann-json3-dev \
+  googletest libgtest-dev \
+  python3 python3-numpy python3-opencv python3-pytest python3-setuptools python3-pip python3-venv"
+
+missing=""
+for p in $PACKAGES; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
+done
+[ -z "$missing" ] && exit 0
+
+echo "kagemusha: installing Debian packages:$missing"
+SUDO=""
+if [ "$(id -u)" -ne 0 ]; then
+  command -v sudo >/dev/null || { echo "kagemusha: run as root or install sudo to install:$missing" >&2; exit 1; }
+  SUDO=sudo
+fi
+$SUDO env DEBIAN_FRONTEND=noninteractive apt-get update -qq
+# shellcheck disable=SC2086
+$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $missing
