@@ -183,6 +183,7 @@ def check_panel(args):
         check(all(operator_registered(op) for op in buttons), "panel buttons are registered operators")
     else:
         check(args.expect_version in labels, f"panel shows version {args.expect_version}")
+        check(f"Source: {loader_status().source_label}" in labels, "panel shows where it was found")
         check(bpy.types.KAGEMUSHA_PT_build_info.poll(bpy.context), "build info sub-panel is shown")
         info = " ".join(text for _, text, _ in draw_panel("KAGEMUSHA_PT_build_info"))
         check(all(key in info for key in loader_status().build_info), f"build info panel: {info}")

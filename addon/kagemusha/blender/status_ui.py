@@ -17,7 +17,7 @@ def draw_status(layout, context, status):
         layout.operator(operators.KAGEMUSHA_OT_retry_native_load.bl_idname, icon="FILE_REFRESH")
     elif status.ok:
         layout.label(text=f"Native module {status.version}", icon="CHECKMARK")
-        layout.label(text=f"Found via {status.source}")
+        layout.label(text=f"Source: {status.source_label}")
     else:
         _draw_error_box(layout, context, status)
 

@@ -65,6 +65,10 @@ class NativeStatus:
     build_info: Dict[str, str] = field(default_factory=dict)
     searched: List[SearchedPlace] = field(default_factory=list)
 
+    @property
+    def source_label(self) -> str:
+        return SOURCE_LABELS.get(self.source, self.source)
+
     def diagnostics(self) -> List[str]:
         """Lines for a "Show diagnostics" report or a console dump."""
         lines = [self.message]
@@ -81,6 +85,16 @@ class _NotFound(Exception):
 class _LoadFailed(Exception):
     """Internal: a candidate file exists but cannot be used (reason in args[0])."""
 
+
+# How each search step is named in the UI.
+SOURCE_LABELS = {
+    "sys.path": "Python path",
+    ENV_VAR: ENV_VAR,
+    "bundled": "bundled in add-on",
+    "preferences": "add-on preferences",
+    "source checkout": "source checkout",
+    "already imported": "already imported",
+}
 
 _current: Optional[NativeStatus] = None
 
