@@ -1,1 +1,206 @@
 #include <gtest/gtest.h>
+
+#include <random>
+
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
+
+#include "kagemusha/pipeline/silhouette_job.h"
+#include "kagemusha/silhouette/contact_sheet.h"
+#include "kagemusha/silhouette/silhouette_extractor.h"
+#include "kagemusha/take/take_io.h"
+#include "kagemusha/util/errors.h"
+#include "test_helpers.h"
+
+using namespace kagemusha;
+namespace fs = std::filesystem;
+
+namespace {
+
+// A textured room: smooth colour gradients plus fine noise, like a real wall.
+cv::Mat textured_background(cv::Size size) {
+  cv::Mat bg(size, CV_8UC3);
+  std::mt19937 rng(7);
+  std::uniform_int_distribution<int> noise(-6, 6);
+  for (int y = 0; y < size.height; ++y)
+    for (int x = 0; x < size.width; ++x)
+      bg.at<cv::Vec3b>(y, x) = cv::Vec3b(cv::saturate_cast<uchar>(90 + x / 8 + noise(rng)),
+                                         cv::saturate_cast<uchar>(120 + y / 6 + noise(rng)),
+                                         cv::saturate_cast<uchar>(150 - x / 10 + noise(rng)));
+  return bg;
+}
+
+// A crude person (head, torso, legs) at horizontal position `cx`, with a
+// shadow on the floor beside the feet; returns the exact person mask.
+cv::Mat draw_person(cv::Mat& frame, int cx, bool shadow) {
+  const int h = frame.rows;
+  cv::Mat mask = cv::Mat::zeros(frame.size(), CV_8U);
+  cv::ellipse(mask, {cx, h / 5}, {h / 22, h / 18}, 0, 0, 360, 255, -1);
+  cv::rectangle(mask, {cx - h / 12, h / 4}, {cx + h / 12, h / 2 + h / 10}, 255, -1);
+  cv::rectangle(mask, {cx - h / 12, h / 2 + h / 10}, {cx - h / 50, h - h / 8}, 255, -1);
+  cv::rectangle(mask, {cx + h / 50, h / 2 + h / 10}, {cx + h / 12, h - h / 8}, 255, -1);
+  if (shadow) {
+    cv::Mat shade = cv::Mat::zeros(frame.size(), CV_8U);
+    cv::ellipse(shade, {cx + h / 6, h - h / 10}, {h / 5, h / 30}, 0, 0, 360, 255, -1);
+    cv::Mat darker;
+    frame.convertTo(darker, -1, 0.6, 0);
+    darker.copyTo(frame, shade & ~mask);
+  }
+  frame.setTo(cv::Scalar(40, 60, 200), mask);  // red top and trousers
+  cv::Mat legs = mask.clone();
+  legs(cv::Rect(0, 0, frame.cols, h / 2 + h / 10)).setTo(0);
+  frame.setTo(cv::Scalar(120, 50, 30), legs);
+  return mask;
+}
+
+double iou(const cv::Mat& a, const cv::Mat& b) {
+  const double inter = cv::countNonZero(a & b), uni = cv::countNonZero(a | b);
+  return uni > 0 ? inter / uni : 1.0;
+}
+
+struct WalkClip {
+  std::vector<cv::Mat> frames, masks;
+  cv::Mat plate;
+};
+
+WalkClip walking_clip(cv::Size size, int n) {
+  WalkClip clip;
+  clip.plate = textured_background(size);
+  for (int i = 0; i < n; ++i) {
+    cv::Mat f = clip.plate.clone();
+    const int cx = size.width / 10 + i * (size.width * 8 / 10) / (n - 1);
+    clip.masks.push_back(draw_person(f, cx, true));
+    clip.frames.push_back(f);
+  }
+  return clip;
+}
+
+}  // namespace
+
+TEST(Silhouette, MedianBackgroundFindsAWalkingPersonAndIgnoresTheShadow) {
+  const WalkClip clip = walking_clip({640, 360}, 25);
+  SilhouetteExtractor extractor(BackgroundModel::from_median(clip.frames), SilhouetteParams{});
+  double worst = 1.0;
+  for (size_t i = 0; i < clip.frames.size(); ++i) {
+    const SilhouetteResult r = extractor.process(clip.frames[i]);
+    ASSERT_TRUE(r.found) << "frame " << i;
+    EXPECT_FALSE(r.second_person);
+    worst = std::min(worst, iou(r.mask, clip.masks[i]));
+  }
+  EXPECT_GT(worst, 0.93);
+}
+
+TEST(Silhouette, CleanPlateGivesNearExactMasks) {
+  const WalkClip clip = walking_clip({960, 540}, 8);
+  SilhouetteExtractor extractor(BackgroundModel::from_plate({clip.plate}), SilhouetteParams{});
+  for (size_t i = 0; i < clip.frames.size(); ++i) {
+    const SilhouetteResult r = extractor.process(clip.frames[i]);
+    EXPECT_GT(iou(r.mask, clip.masks[i]), 0.97) << "frame " << i;
+  }
+}
+
+TEST(Silhouette, KeepsThePersonAndFlagsASecondOne) {
+  cv::Mat mask = cv::Mat::zeros(300, 400, CV_8U);
+  cv::rectangle(mask, {50, 50}, {100, 250}, 255, -1);    // the person
+  cv::rectangle(mask, {52, 255}, {70, 270}, 255, -1);    // a foot split off by noise
+  cv::rectangle(mask, {300, 80}, {340, 240}, 255, -1);   // somebody else
+  cv::rectangle(mask, {200, 10}, {202, 12}, 255, -1);    // speckle
+  const PersonSelection s = select_person(mask, std::nullopt, RegionParams{});
+  ASSERT_TRUE(s.found);
+  EXPECT_TRUE(s.second_person);
+  EXPECT_EQ(s.mask.at<uchar>(260, 60), 255);   // foot kept
+  EXPECT_EQ(s.mask.at<uchar>(150, 320), 0);    // other person dropped
+  // With the previous box on the other person, temporal consistency follows them.
+  const PersonSelection t = select_person(mask, cv::Rect(295, 75, 50, 170), RegionParams{});
+  EXPECT_EQ(t.mask.at<uchar>(150, 320), 255);
+  EXPECT_EQ(t.mask.at<uchar>(150, 75), 0);
+}
+
+TEST(Silhouette, FillsHolesButNotOpenBays) {
+  cv::Mat m = cv::Mat::zeros(100, 100, CV_8U);
+  cv::rectangle(m, {20, 20}, {80, 80}, 255, -1);
+  cv::rectangle(m, {40, 40}, {50, 50}, 0, -1);   // enclosed hole
+  cv::rectangle(m, {60, 0}, {70, 50}, 0, -1);    // bay open to the border
+  fill_holes(m);
+  EXPECT_EQ(m.at<uchar>(45, 45), 255);
+  EXPECT_EQ(m.at<uchar>(30, 65), 0);
+}
+
+TEST(SilhouetteJob, WritesATakeWithOneMaskPerFrameAndAContactSheet) {
+  kagemusha::testing::TempDir dir("job");
+  const WalkClip clip = walking_clip({480, 270}, 30);
+  const fs::path video = dir.path() / "walk.avi";
+  {
+    cv::VideoWriter w(video.string(), cv::CAP_FFMPEG, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 30, {480, 270});
+    for (const auto& f : clip.frames) w.write(f);
+  }
+  SilhouetteJobOptions o;
+  o.video = video;
+  o.output_take = dir.path() / "take";
+  o.frames = "5:25";
+  std::vector<double> fractions;
+  const SilhouetteJobReport r = run_silhouette_job(o, [&](double f, const std::string&) {
+    fractions.push_back(f);
+    return true;
+  });
+  EXPECT_EQ(r.frames, 20);
+  EXPECT_EQ(r.mode_used, "fast");
+  EXPECT_TRUE(std::is_sorted(fractions.begin(), fractions.end()));
+  EXPECT_DOUBLE_EQ(fractions.back(), 1.0);
+  const Take take = read_take(o.output_take);
+  ASSERT_EQ(take.frames.size(), 20u);
+  EXPECT_EQ(take.frames.front().index, 5);
+  EXPECT_EQ(take.source.sha256.size(), 64u);
+  ASSERT_NE(take.stage("silhouettes"), nullptr);
+  EXPECT_TRUE(fs::exists(o.output_take / "contact_sheet.png"));
+  double mean_iou = 0;
+  for (const auto& f : take.frames) mean_iou += iou(read_mask_png(o.output_take / f.mask), clip.masks[f.index]);
+  EXPECT_GT(mean_iou / 20, 0.9);
+}
+
+TEST(SilhouetteJob, CancellingLeavesNoTakeBehind) {
+  kagemusha::testing::TempDir dir("cancel");
+  const WalkClip clip = walking_clip({320, 180}, 12);
+  const fs::path video = dir.path() / "walk.avi";
+  {
+    cv::VideoWriter w(video.string(), cv::CAP_FFMPEG, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 30, {320, 180});
+    for (const auto& f : clip.frames) w.write(f);
+  }
+  SilhouetteJobOptions o;
+  o.video = video;
+  o.output_take = dir.path() / "take";
+  EXPECT_THROW(run_silhouette_job(o, [](double f, const std::string&) { return f < 0.5; }), Cancelled);
+  EXPECT_FALSE(fs::exists(o.output_take));
+  int entries = 0;
+  for ([[maybe_unused]] const auto& e : fs::directory_iterator(dir.path())) ++entries;
+  EXPECT_EQ(entries, 1);  // only the video
+}
+
+TEST(SilhouetteJob, SaysSoWhenThereIsNobody) {
+  kagemusha::testing::TempDir dir("empty_scene");
+  const cv::Mat plate = textured_background({320, 180});
+  const fs::path video = dir.path() / "empty.avi";
+  {
+    cv::VideoWriter w(video.string(), cv::CAP_FFMPEG, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 30, {320, 180});
+    for (int i = 0; i < 12; ++i) w.write(plate);
+  }
+  SilhouetteJobOptions o;
+  o.video = video;
+  o.output_take = dir.path() / "take";
+  o.mode = "fast";
+  try {
+    run_silhouette_job(o, nullptr);
+    FAIL() << "an empty scene produced a take";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("no person"), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(fs::exists(o.output_take));
+}
+
+TEST(ContactSheet, PicksSpreadFramesIncludingTheEnds) {
+  const auto picks = contact_sheet_picks(100, 5);
+  ASSERT_EQ(picks.size(), 5u);
+  EXPECT_EQ(picks.front(), 0);
+  EXPECT_EQ(picks.back(), 99);
+  EXPECT_EQ(contact_sheet_picks(3, 10).size(), 3u);
+}

@@ -1,1 +1,105 @@
 #include <gtest/gtest.h>
+
+#include <fstream>
+
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
+
+#include "kagemusha/acquire/video_source.h"
+#include "kagemusha/util/errors.h"
+#include "test_helpers.h"
+
+using namespace kagemusha;
+namespace fs = std::filesystem;
+
+namespace {
+
+// A short clip whose frames carry their own index as a grey level.
+fs::path write_counting_video(const fs::path& dir, int frames, cv::Size size = {160, 120}) {
+  const fs::path path = dir / "counting.avi";
+  cv::VideoWriter writer(path.string(), cv::CAP_FFMPEG, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 25.0, size);
+  EXPECT_TRUE(writer.isOpened());
+  for (int i = 0; i < frames; ++i) writer.write(cv::Mat(size, CV_8UC3, cv::Scalar::all(i * 8)));
+  return path;
+}
+
+}  // namespace
+
+TEST(FrameRange, ParsesAndResolves) {
+  EXPECT_EQ(FrameRange::parse("3:10").begin, 3);
+  EXPECT_EQ(FrameRange::parse("3:10").end, 10);
+  EXPECT_EQ(FrameRange::parse(":5").begin, 0);
+  EXPECT_EQ(FrameRange::parse("5:").resolved(20).end, 20);
+  EXPECT_THROW(FrameRange::parse("5"), InputError);
+  EXPECT_THROW(FrameRange::parse("a:b"), InputError);
+  EXPECT_THROW(FrameRange::parse("0:30").resolved(20), InputError);
+  EXPECT_THROW(FrameRange::parse("10:5").resolved(20), InputError);
+}
+
+TEST(VideoSource, StreamsEveryFrameInOrder) {
+  kagemusha::testing::TempDir dir("video");
+  const fs::path path = write_counting_video(dir.path(), 20);
+  VideoSource video(path);
+  EXPECT_EQ(video.info().frame_count, 20);
+  EXPECT_EQ(video.info().width, 160);
+  EXPECT_EQ(video.info().height, 120);
+  EXPECT_NEAR(video.info().fps, 25.0, 1e-6);
+  cv::Mat frame;
+  int n = 0;
+  while (video.read(frame)) {
+    EXPECT_NEAR(cv::mean(frame)[0], n * 8, 3.0) << "frame " << n;
+    ++n;
+  }
+  EXPECT_EQ(n, 20);
+  video.seek(12);
+  ASSERT_TRUE(video.read(frame));
+  EXPECT_NEAR(cv::mean(frame)[0], 12 * 8, 3.0);
+}
+
+TEST(VideoSource, ClearErrorsForBadFiles) {
+  kagemusha::testing::TempDir dir("badvideo");
+  EXPECT_THROW(VideoSource(dir.path() / "missing.mp4"), FileError);
+  EXPECT_THROW(VideoSource(dir.path()), FileError);
+  std::ofstream(dir.path() / "empty.mp4").close();
+  EXPECT_THROW(VideoSource(dir.path() / "empty.mp4"), VideoError);
+  std::ofstream(dir.path() / "notes.mp4") << "this is a text file, not a video\n";
+  try {
+    VideoSource v(dir.path() / "notes.mp4");
+    FAIL() << "a text file opened as a video";
+  } catch (const VideoError& e) {
+    EXPECT_NE(std::string(e.what()).find("notes.mp4"), std::string::npos);
+  }
+}
+
+TEST(VideoSource, DetectsATruncatedFile) {
+  kagemusha::testing::TempDir dir("truncated");
+  const fs::path full = write_counting_video(dir.path(), 60, {320, 240});
+  // Keep the header and the first third of the data: the container still
+  // declares 60 frames.
+  std::ifstream in(full, std::ios::binary);
+  std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const fs::path cut = dir.path() / "cut.avi";
+  std::ofstream(cut, std::ios::binary) << bytes.substr(0, bytes.size() / 3);
+  bool threw = false;
+  int decoded = 0;
+  try {
+    VideoSource video(cut);
+    cv::Mat frame;
+    while (video.read(frame)) ++decoded;
+  } catch (const VideoError& e) {
+    threw = true;
+    EXPECT_NE(std::string(e.what()).find("truncated"), std::string::npos) << e.what();
+  }
+  EXPECT_TRUE(threw) << "decoded " << decoded << " frames of a cut file without complaint";
+}
+
+TEST(VideoSource, ReadsTheSharedFootage) {
+  KAGEMUSHA_REQUIRE_SHARED_DATA();
+  VideoSource video(kagemusha::testing::shared_data() / "videos" / "pose2sim_single_cam02.mp4");
+  EXPECT_EQ(video.info().width, 1080);
+  EXPECT_EQ(video.info().height, 1920);
+  EXPECT_EQ(video.info().frame_count, 100);
+  EXPECT_NEAR(video.info().fps, 60.0, 1e-6);
+  EXPECT_EQ(video.info().codec, "vp09");
+  EXPECT_EQ(video.info().rotation_degrees, 0);
+}
