@@ -91,10 +91,17 @@ def _write_zip_atomically(target: Path, entries, has_native: bool) -> None:
                     archive.writestr(arcname, _manifest_text(source, has_native))
                 else:
                     archive.write(source, arcname)
+        os.chmod(tmp_name, 0o666 & ~_current_umask())  # mkstemp makes it 0600
         os.replace(tmp_name, target)
     except BaseException:
         os.unlink(tmp_name)
         raise
+
+
+def _current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def _manifest_text(source: Path, has_native: bool) -> str:
