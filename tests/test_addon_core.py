@@ -224,6 +224,9 @@ def test_packager_without_native_module(repo_root, tmp_path):
     out = tmp_path / "out"
     run_packager(repo_root, out, "--no-native")
     assert sorted(p.name for p in out.iterdir()) == ["kagemusha_addon.zip", "kagemusha_extension.zip"]
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (out / "kagemusha_addon.zip").stat().st_mode & 0o777 == 0o666 & ~umask
     addon_names = zipfile.ZipFile(out / "kagemusha_addon.zip").namelist()
     assert {"kagemusha/__init__.py", "kagemusha/blender_manifest.toml", "kagemusha/core/native_loader.py",
             "kagemusha/blender/panels.py"} <= set(addon_names)
