@@ -127,7 +127,7 @@ def test_missing_module_says_what_is_missing_and_what_to_do(addon_copy, tmp_path
     assert not status["ok"]
     message = status["message"]
     assert f"The native module {MODULE} was not found" in message
-    assert "cmake --build build" in message
+    assert "`make build`" in message
     assert "Edit > Preferences > Add-ons > Kagemusha" in message
     assert str(bogus) in message and "does not exist" in message
     sources = [place["source"] for place in status["searched"]]

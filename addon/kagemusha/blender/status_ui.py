@@ -4,11 +4,13 @@ The error text is drawn into the UI itself (not only printed to the
 console), wrapped to the region width because Blender labels do not wrap.
 """
 
+import re
 import textwrap
 
 from . import operators
 
 _CHAR_WIDTH_PX = 7  # rough width of one UI character at ui_scale 1.0
+_NO_BREAK = "\u00a0"
 
 
 def draw_status(layout, context, status):
@@ -37,7 +39,11 @@ def _draw_error_box(layout, context, status):
 
 
 def wrap_lines(text, width):
-    return textwrap.wrap(text, width=width, break_long_words=True) or [""]
+    # Keep `command spans` on one line: a no-break space is not whitespace
+    # to textwrap, and is turned back into a space after wrapping.
+    protected = re.sub(r"`[^`]*`", lambda span: span.group(0).replace(" ", _NO_BREAK), text)
+    lines = textwrap.wrap(protected, width=width, break_long_words=True) or [""]
+    return [line.replace(_NO_BREAK, " ") for line in lines]
 
 
 def _chars_per_line(context):

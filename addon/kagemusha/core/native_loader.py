@@ -30,7 +30,7 @@ from typing import Dict, List, Optional
 MODULE_NAME = "kagemusha_native"
 ENV_VAR = "KAGEMUSHA_NATIVE_PATH"
 PREFERENCES_HINT = "Edit > Preferences > Add-ons > Kagemusha"
-BUILD_HINT = "`cmake --build build` in the kagemusha checkout"
+BUILD_HINT = "`make build` in the kagemusha checkout"
 
 # Where this package lives: <...>/kagemusha/core/native_loader.py.
 # resolve() follows a symlinked add-on folder back into the source checkout.
