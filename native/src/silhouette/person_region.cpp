@@ -72,25 +72,40 @@ PersonSelection select_person(const cv::Mat& mask, const std::optional<cv::Rect>
   auto best = std::max_element(components.begin(), components.end(), [&](const auto& a, const auto& b) {
     return continuity_score(a, previous_box) < continuity_score(b, previous_box);
   });
-  if (best == components.end() || best->area < min_area) return result;
+  if (best == components.end()) return result;
 
-  const Component person = *best;
-  const double attach_px = params.attach_distance * std::max(person.box.height, person.box.width);
-  cv::Rect box = person.box;
-  double area = person.area;
-  std::vector<int> keep = {person.label};
-  for (const auto& c : components) {
-    if (c.label == person.label) continue;
-    const bool near = gap_between(c.box, person.box) <= attach_px;
-    if (near && c.area >= params.attach_min_area * person.area) {
-      keep.push_back(c.label);
-      box |= c.box;
-      area += c.area;
-    } else if (!near && c.area >= params.second_person_ratio * person.area && c.area >= min_area) {
+  // The person's extent: last frame's box (a body split into pieces by a
+  // background-coloured belt or shirt is still one person), else the seed.
+  cv::Rect reach = best->box;
+  if (previous_box && !previous_box->empty() && (best->box & *previous_box).area() > 0) reach |= *previous_box;
+  std::vector<bool> kept(components.size(), false);
+  kept[static_cast<size_t>(best - components.begin())] = true;
+  cv::Rect box = best->box;
+  double area = best->area;
+  // Grow the person by every sizeable piece within reach, until nothing changes.
+  for (bool grew = true; grew;) {
+    grew = false;
+    const double attach_px = params.attach_distance * std::max(reach.height, reach.width);
+    for (size_t i = 0; i < components.size(); ++i) {
+      if (kept[i]) continue;
+      const Component& c = components[i];
+      if (gap_between(c.box, reach) <= attach_px && c.area >= params.attach_min_area * area) {
+        kept[i] = true;
+        box |= c.box;
+        reach |= c.box;
+        area += c.area;
+        grew = true;
+      }
+    }
+  }
+  if (area < min_area) return result;
+  for (size_t i = 0; i < components.size(); ++i) {
+    if (kept[i]) {
+      result.mask.setTo(255, labels == components[i].label);
+    } else if (components[i].area >= params.second_person_ratio * area && components[i].area >= min_area) {
       result.second_person = true;
     }
   }
-  for (int label : keep) result.mask.setTo(255, labels == label);
   result.box = box;
   result.area = area;
   result.found = true;

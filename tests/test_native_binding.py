@@ -1,0 +1,115 @@
+"""The pybind11 layer on real footage: video metadata, errors as Python
+exceptions, silhouettes into a valid take, cancellation, take validation."""
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+
+def test_version_and_build_info(native):
+    assert native.__version__.count(".") == 2
+    info = native.build_info()
+    assert info["opencv"].startswith("4.")
+    assert info["take_format_version"] == str(native.take_format_version)
+
+
+def test_video_reader_streams_shared_footage(native, shared_data):
+    reader = native.VideoReader(shared_data / "videos" / "sports2d_demo3_run_side.mp4")
+    info = reader.info
+    assert (info["width"], info["height"], info["frame_count"]) == (480, 352, 47)
+    assert info["fps"] == pytest.approx(29.97, abs=0.01)
+    frames = list(reader)
+    assert len(frames) == 47
+    assert frames[0].shape == (352, 480, 3) and frames[0].dtype == np.uint8
+    reader.seek(40)
+    assert np.array_equal(reader.read(), frames[40])
+    assert reader.read() is not None and reader.position == 42
+
+
+def test_errors_become_python_exceptions(native, tmp_path):
+    with pytest.raises(native.FileError, match="does not exist"):
+        native.VideoReader(tmp_path / "missing.mp4")
+    (tmp_path / "empty.mp4").write_bytes(b"")
+    with pytest.raises(native.VideoError, match="empty"):
+        native.VideoReader(tmp_path / "empty.mp4")
+    (tmp_path / "text.mp4").write_text("hello")
+    with pytest.raises(native.VideoError):
+        native.VideoReader(tmp_path / "text.mp4")
+    assert issubclass(native.VideoError, native.Error) and issubclass(native.Error, RuntimeError)
+
+
+def test_calibration_loads_and_projects(native, shared_data):
+    calib = shared_data / "calibration" / "pose2sim_single_opencv_pp_refined.json"
+    cameras = native.read_calibration(calib)
+    assert len(cameras) == 4
+    doc = json.loads(calib.read_text())
+    first = doc["cameras"][0]
+    cam = native.load_camera(calib, first["name"])
+    assert np.allclose(cam.K, np.array(first["K"]))
+    # The projection is x = K (R X + t) without distortion at the optical axis.
+    X = -cam.R.T @ cam.t + cam.R.T @ np.array([0.0, 0.0, 3.0])
+    u, v = cam.project(X)
+    assert u == pytest.approx(cam.K[0, 2], abs=1e-6) and v == pytest.approx(cam.K[1, 2], abs=1e-6)
+    with pytest.raises(native.InputError, match="has:"):
+        native.load_camera(calib, "no_such_camera")
+
+
+def test_silhouettes_on_real_footage_make_a_valid_take(native, shared_data, tmp_path):
+    video = shared_data / "videos" / "sports2d_demo3_run_side.mp4"
+    seen = []
+    report = native.extract_silhouettes(video, tmp_path / "take", progress=lambda f, m: seen.append(f) or True)
+    assert report["frames"] == 47
+    assert seen[-1] == 1.0 and seen == sorted(seen)
+    manifest = native.read_take(tmp_path / "take")
+    assert manifest["format"] == "kagemusha-take"
+    assert manifest["source"]["sha256"] == native.sha256_file(video)
+    assert native.validate_take(tmp_path / "take") == []
+    found = [f for f in manifest["frames"] if f["quality"]["person_found"]]
+    # The runner crosses the frame and leaves it at about frame 33: found while
+    # in view, and nothing invented on the empty fence afterwards.
+    in_view = {f["index"] for f in found}
+    assert len(in_view & set(range(0, 32))) >= 30
+    assert not in_view & set(range(38, 47))
+    assert not any("second_person" in f["quality"]["flags"] for f in manifest["frames"])
+    # A runner in a 480x352 side view covers roughly 2-15 % of the frame.
+    areas = [f["quality"]["mask_area"] for f in found]
+    assert 0.01 < float(np.median(areas)) < 0.2
+    mask = native.read_mask(tmp_path / "take" / found[20]["mask"])
+    assert mask.shape == (352, 480) and set(np.unique(mask)) <= {0, 255}
+
+
+def test_cancelling_from_python_leaves_nothing(native, shared_data, tmp_path):
+    video = shared_data / "videos" / "sports2d_demo3_run_side.mp4"
+    with pytest.raises(native.Cancelled):
+        native.extract_silhouettes(video, tmp_path / "take", progress=lambda f, m: f < 0.3)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_damaged_take_is_reported_with_the_field(native, shared_data, tmp_path):
+    native.extract_silhouettes(shared_data / "videos" / "sports2d_demo3_run_side.mp4", tmp_path / "take",
+                               frames="0:10")
+    manifest_path = tmp_path / "take" / "take.json"
+    doc = json.loads(manifest_path.read_text())
+    doc["fps"] = -1
+    manifest_path.write_text(json.dumps(doc))
+    problems = native.validate_take(tmp_path / "take")
+    assert len(problems) == 1 and "'fps'" in problems[0] and "positive" in problems[0]
+    with pytest.raises(native.FormatError):
+        native.read_take(tmp_path / "take")
+
+
+def test_user_mattes_are_imported(native, shared_data, tmp_path):
+    """Mattes from a previous take come back unchanged through --mattes."""
+    video = shared_data / "videos" / "sports2d_demo3_run_side.mp4"
+    native.extract_silhouettes(video, tmp_path / "auto", frames="0:12")
+    mattes = tmp_path / "mattes"
+    mattes.mkdir()
+    for i in range(12):
+        shutil.copy(tmp_path / "auto" / "masks" / f"{i:06d}.png", mattes / f"matte_{i:04d}.png")
+    report = native.extract_silhouettes(video, tmp_path / "imported", frames="0:12", mattes=str(mattes / "matte_%04d.png"))
+    assert report["mode_used"] == "mattes"
+    for i in (0, 6, 11):
+        a = native.read_mask(tmp_path / "auto" / "masks" / f"{i:06d}.png")
+        b = native.read_mask(tmp_path / "imported" / "masks" / f"{i:06d}.png")
+        assert np.array_equal(a, b)
