@@ -222,10 +222,10 @@ def build(seed, times):
     bones = skeleton()
     arm, order = build_armature(bones)
     rig = rig_description(arm, order, {})
-    animate.keyframe_poses(arm, rig, pose_matrices(rig, bones, times))
     fields = appearance.choose(seed)
     fields["hair"]["style"] = "short cap"
-    parts = build_body(arm, bones, fields)
+    parts = build_body(arm, bones, fields)          # parented in the rest pose, before any keys
+    animate.keyframe_poses(arm, rig, pose_matrices(rig, bones, times))
     fields["description"] = appearance.describe(fields)
     fields["actor"] = "procedural primitives (built-in circular walk)"
     return dict(arm=arm, objects=parts, bones=order, tails={"HeadTop": "Head"}, n_frames=len(times),

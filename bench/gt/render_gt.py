@@ -66,13 +66,14 @@ def build_makehuman_actor(args):
     motion = bvhlib.load(args.bvh)
     times = bvhlib.source_times(args.first, args.stop, motion.fps, args.fps)
     actor = actor_makehuman.load_makehuman(args.shared_data)
+    fields = appearance.choose(args.seed)
+    eye_material = appearance.apply(actor, fields)
+    # attach the eyes while the armature is still in its rest pose (no keys yet)
+    eyes = actor_makehuman.add_eyes(actor.arm, actor.centroids, eye_material)
     poses, scale = retarget.retarget(motion, actor.rig, times)
     hips = actor.rig.bones.index("Hips")
     poses[:, :, :2, 3] -= poses[:, hips, :2, 3].mean(axis=0)     # centre the clip in the room
     animate.keyframe_poses(actor.arm, actor.rig, poses)
-    fields = appearance.choose(args.seed)
-    eye_material = appearance.apply(actor, fields)
-    eyes = actor_makehuman.add_eyes(actor.arm, actor.centroids, eye_material)
     floor_offset = put_feet_on_floor(actor.arm, actor.body, len(times))
     fields["description"] = appearance.describe(fields)
     fields["actor"] = "makehuman hm08 (CC0), body group only, CMU-MB rig"
