@@ -22,6 +22,7 @@ add_library(kagemusha_core STATIC
   src/silhouette/silhouette_extractor.cpp
   src/silhouette/matte_import.cpp
   src/silhouette/contact_sheet.cpp
+  src/silhouette/segmenter.cpp
   src/take/take.cpp
   src/take/take_io.cpp
   src/pipeline/silhouette_job.cpp

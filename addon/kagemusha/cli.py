@@ -57,6 +57,7 @@ class ProgressLine:
 def cmd_silhouettes(args):
     native = _native()
     output = os.path.abspath(args.output)
+    os.makedirs(os.path.dirname(output), exist_ok=True)
     report = native.extract_silhouettes(
         args.video,
         output,
@@ -68,6 +69,8 @@ def cmd_silhouettes(args):
         mode=args.mode,
         work_long_side=args.work_size,
         refine_boundary=not args.no_refine,
+        segmenter_model=args.segmenter_model or "",
+        key_frames=args.key_frames,
         progress=ProgressLine(not args.quiet),
     )
     for warning in report.get("warnings", []):
@@ -140,9 +143,12 @@ def build_parser():
     p.add_argument("--mattes", metavar="DIR|PATTERN", help="use your own mattes (PNG/EXR sequence) instead")
     p.add_argument("--calib", metavar="FILE", help="calibration JSON ({cameras: [...]})")
     p.add_argument("--camera", metavar="NAME", help="camera name in --calib")
-    p.add_argument("--mode", choices=["auto", "fast", "propagate"], default="auto",
-                   help="auto (default) picks fast background subtraction or colour propagation for people "
-                        "who stay on one spot")
+    p.add_argument("--mode", choices=["auto", "fast", "segment", "propagate"], default="auto",
+                   help="auto (default): fast background subtraction when the person moves about; for people "
+                        "who stay on one spot, segment (learned segmenter on key frames, optional model from "
+                        "tools/setup_isnet.py) or else propagate (GrabCut colour propagation)")
+    p.add_argument("--segmenter-model", metavar="ONNX", help="segmenter model (default: the one setup_isnet.py made)")
+    p.add_argument("--key-frames", type=int, default=10, metavar="N", help="segmented key frames in mode segment")
     p.add_argument("--work-size", type=int, default=480, metavar="PX", help="working resolution, longer side")
     p.add_argument("--no-refine", action="store_true", help="skip the full-resolution boundary refinement")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")

@@ -12,6 +12,7 @@
 #include "kagemusha/acquire/camera.h"
 #include "kagemusha/acquire/video_source.h"
 #include "kagemusha/pipeline/silhouette_job.h"
+#include "kagemusha/silhouette/segmenter.h"
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/util/errors.h"
 #include "kagemusha/util/hash.h"
@@ -137,7 +138,8 @@ void bind_camera(py::module_& m) {
 SilhouetteJobOptions silhouette_options(const fs::path& video, const fs::path& output, const std::string& frames,
                                         const std::string& clean_plate, const std::string& mattes,
                                         const std::string& calibration, const std::string& camera,
-                                        const std::string& mode, int work_long_side, bool refine_boundary) {
+                                        const std::string& mode, int work_long_side, bool refine_boundary,
+                                        const std::string& segmenter_model, int key_frames) {
   SilhouetteJobOptions o;
   o.video = video;
   o.output_take = output;
@@ -147,6 +149,8 @@ SilhouetteJobOptions silhouette_options(const fs::path& video, const fs::path& o
   o.mode = mode;
   o.params.work_long_side = work_long_side;
   o.params.refine_boundary = refine_boundary;
+  o.segmenter_model = segmenter_model;
+  o.key_frames = key_frames;
   if (!calibration.empty()) {
     const auto cameras = read_calibration(calibration);
     if (camera.empty() && cameras.size() > 1)
@@ -161,9 +165,11 @@ void bind_silhouettes(py::module_& m) {
       "extract_silhouettes",
       [](const fs::path& video, const fs::path& output, const std::string& frames, const std::string& clean_plate,
          const std::string& mattes, const std::string& calibration, const std::string& camera, const std::string& mode,
-         int work_long_side, bool refine_boundary, std::function<bool(double, const std::string&)> progress) {
+         int work_long_side, bool refine_boundary, const std::string& segmenter_model, int key_frames,
+         std::function<bool(double, const std::string&)> progress) {
         const SilhouetteJobOptions o = silhouette_options(video, output, frames, clean_plate, mattes, calibration,
-                                                          camera, mode, work_long_side, refine_boundary);
+                                                          camera, mode, work_long_side, refine_boundary,
+                                                          segmenter_model, key_frames);
         ProgressCallback callback;
         if (progress) {
           callback = [&progress](double f, const std::string& msg) {
@@ -181,8 +187,16 @@ void bind_silhouettes(py::module_& m) {
       },
       py::arg("video"), py::arg("output"), py::arg("frames") = "", py::arg("clean_plate") = "",
       py::arg("mattes") = "", py::arg("calibration") = "", py::arg("camera") = "", py::arg("mode") = "auto",
-      py::arg("work_long_side") = 480, py::arg("refine_boundary") = true, py::arg("progress") = nullptr,
+      py::arg("work_long_side") = 480, py::arg("refine_boundary") = true, py::arg("segmenter_model") = "",
+      py::arg("key_frames") = 10, py::arg("progress") = nullptr,
       "Masks of the person in every frame, written as a new take folder. Returns a report dict.");
+  m.def(
+      "segmenter_model",
+      [] {
+        const auto p = Segmenter::default_model();
+        return p ? p->string() : std::string();
+      },
+      "Path of the optional segmenter model found on this machine, or '' if none.");
   m.def("write_contact_sheet", &write_take_contact_sheet, py::arg("take"), py::arg("png"), py::arg("tiles") = 12,
         py::call_guard<py::gil_scoped_release>());
 }

@@ -14,6 +14,7 @@
 #include "kagemusha/acquire/video_source.h"
 #include "kagemusha/silhouette/contact_sheet.h"
 #include "kagemusha/silhouette/matte_import.h"
+#include "kagemusha/silhouette/segmenter.h"
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/util/atomic_file.h"
 #include "kagemusha/util/errors.h"
@@ -205,14 +206,15 @@ class PropagationPlanner {
 };
 
 BackgroundModel complete_background(const std::vector<cv::Mat>& small_frames, const std::vector<cv::Mat>& person_masks,
-                                    const BackgroundModel& median_small, cv::Mat& known) {
+                                    const BackgroundModel& median_small, cv::Mat& known, int margin = 3) {
   const cv::Size size = median_small.size();
   cv::Mat colour = median_small.colour().clone();
   known = cv::Mat::zeros(size, CV_8U);
   std::vector<cv::Mat> clear(small_frames.size());
+  const cv::Mat grow = cv::getStructuringElement(cv::MORPH_ELLIPSE, {2 * margin + 1, 2 * margin + 1});
   for (size_t i = 0; i < small_frames.size(); ++i) {
     cv::Mat grown;
-    cv::dilate(person_masks[i], grown, cv::getStructuringElement(cv::MORPH_ELLIPSE, {7, 7}));
+    cv::dilate(person_masks[i], grown, grow);
     clear[i] = grown == 0;
   }
   for (int y = 0; y < size.height; ++y) {
@@ -224,7 +226,7 @@ BackgroundModel complete_background(const std::vector<cv::Mat>& small_frames, co
         const cv::Vec3b p = small_frames[i].at<cv::Vec3b>(y, x);
         for (int c = 0; c < 3; ++c) values[c].push_back(p[c]);
       }
-      if (values[0].size() < 2) continue;
+      if (values[0].empty()) continue;
       for (int c = 0; c < 3; ++c) {
         auto mid = values[c].begin() + static_cast<long>(values[c].size() / 2);
         std::nth_element(values[c].begin(), mid, values[c].end());
@@ -237,6 +239,53 @@ BackgroundModel complete_background(const std::vector<cv::Mat>& small_frames, co
   colour.convertTo(plate, CV_8UC3);
   BackgroundModel completed = BackgroundModel::from_plate({plate});
   return completed;
+}
+
+// Key frames for the segmenter: where the fast path (median background, so
+// contaminated but roughly placed) says the person is, a square crop around
+// them, and the segmenter's person mask, kept to the pieces near the person.
+struct KeyFrame {
+  cv::Mat frame;
+  cv::Mat person;  // CV_8U 0/255, full resolution
+};
+
+std::vector<KeyFrame> segment_key_frames(VideoSource& video, FrameRange range, const BackgroundModel& median,
+                                         const SilhouetteParams& params, Segmenter& segmenter, int count,
+                                         const ProgressCallback& progress, double base, double span) {
+  SilhouetteParams probe_params = params;
+  probe_params.refine_boundary = false;
+  probe_params.adapt_rate = 0;
+  SilhouetteExtractor probe(median, probe_params);
+  const std::vector<int> picks = contact_sheet_picks(range.size(), count);
+  std::vector<KeyFrame> keys;
+  std::optional<cv::Rect> last_box;
+  video.seek(range.begin);
+  cv::Mat frame;
+  size_t next = 0;
+  for (int i = 0; i < range.size() && next < picks.size(); ++i) {
+    if (!video.read(frame)) break;
+    if (i != picks[next]) continue;
+    ++next;
+    probe.reset_track();
+    const SilhouetteResult located = probe.process(frame);
+    const std::optional<cv::Rect> box = located.found ? std::optional<cv::Rect>(located.box) : last_box;
+    if (!box) continue;
+    last_box = box;
+    const cv::Rect crop = square_around(*box, frame.size(), 1.35);
+    const cv::Mat probability = segmenter.probability(frame, crop);
+    cv::Mat person = probability > 0.5f;
+    RegionParams region = params.region;
+    region.open_radius = 2;
+    region.close_radius = 4;
+    PersonSelection chosen = select_person(clean_mask(person, region), box, region);
+    if (!chosen.found) continue;
+    fill_holes(chosen.mask);
+    keys.push_back({frame.clone(), chosen.mask});
+    report(progress, base + span * static_cast<double>(next) / picks.size(),
+           "learning the background behind the person, key frame " + std::to_string(next) + "/" +
+               std::to_string(picks.size()));
+  }
+  return keys;
 }
 
 FrameQuality quality_of(const SilhouetteResult& r) {
@@ -254,6 +303,7 @@ nlohmann::json settings_json(const SilhouetteJobOptions& o, const std::string& m
           {"mode_used", mode_used},
           {"clean_plate", o.clean_plate.string()},
           {"mattes", o.mattes},
+          {"key_frames", o.key_frames},
           {"median_samples", o.median_samples},
           {"work_long_side", o.params.work_long_side},
           {"threshold_sigmas", o.params.foreground.threshold_sigmas},
@@ -301,8 +351,13 @@ nlohmann::json SilhouetteJobReport::to_json() const {
 SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const ProgressCallback& progress) {
   const auto start = Clock::now();
   if (o.output_take.empty()) throw InputError("no output take folder given (-o TAKE)");
-  if (o.mode != "auto" && o.mode != "fast" && o.mode != "propagate")
-    throw InputError("mode '" + o.mode + "' is unknown: use auto, fast or propagate");
+  if (o.mode != "auto" && o.mode != "fast" && o.mode != "segment" && o.mode != "propagate")
+    throw InputError("mode '" + o.mode + "' is unknown: use auto, fast, segment or propagate");
+  const std::optional<fs::path> model =
+      o.segmenter_model.empty() ? Segmenter::default_model() : std::optional<fs::path>(o.segmenter_model);
+  if (o.mode == "segment" && !model)
+    throw InputError("mode 'segment' needs the optional segmenter model: run tools/setup_isnet.py once "
+                     "(or set KAGEMUSHA_SEGMENTER_MODEL)");
   VideoSource video(o.video);
   const FrameRange range = (o.frames.empty() ? FrameRange{} : FrameRange::parse(o.frames)).resolved(video.info().frame_count);
   const cv::Size frame_size(video.info().width, video.info().height);
@@ -330,16 +385,56 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
     rep.mode_used = o.mode == "auto" ? "" : o.mode;
   }
   if (background && rep.mode_used.empty()) {
-    const ModeDecision d = decide_mode(samples, *background, o.params);
+    ModeDecision d = decide_mode(samples, *background, o.params);
+    if (d.mode == "propagate" && model) {
+      d.mode = "segment";
+    } else if (d.mode == "propagate") {
+      rep.warnings.push_back("masks of people who stay on one spot are much better with the optional segmenter: "
+                             "run tools/setup_isnet.py once, or give a clean plate");
+    }
     rep.mode_used = d.mode;
     rep.warnings.push_back("mode " + d.mode + ": " + d.reason);
-  } else if (background && o.clean_plate.empty() == false && o.mode == "propagate") {
-    rep.mode_used = "propagate";
+  } else if (background && !o.clean_plate.empty() && (o.mode == "propagate" || o.mode == "segment")) {
+    rep.mode_used = "fast";
+    rep.warnings.push_back("a clean plate makes mode " + o.mode + " unnecessary; used fast");
+  }
+
+  // A person who never leaves their spot: learn the background behind them
+  // from a few segmented key frames, then subtract it like a clean plate.
+  cv::Mat never_seen_background;
+  if (rep.mode_used == "segment") {
+    Segmenter segmenter(*model, 1024);
+    const std::vector<KeyFrame> keys = segment_key_frames(video, range, *background, o.params, segmenter,
+                                                          o.key_frames, progress, 0.03, 0.5);
+    if (keys.size() < 2) throw InputError("the segmenter found the person in fewer than 2 key frames; is there one person in view?");
+    std::vector<cv::Mat> frames, masks;
+    double height = 0;
+    for (const auto& k : keys) {
+      frames.push_back(k.frame);
+      masks.push_back(k.person);
+      height = std::max(height, static_cast<double>(cv::boundingRect(k.person).height));
+    }
+    cv::Mat known;
+    background = complete_background(frames, masks, *background, known, std::max(3, static_cast<int>(height * 0.02)));
+    never_seen_background = known == 0;
+    if (const char* debug = std::getenv("KAGEMUSHA_DEBUG_DIR")) {
+      // Developer aid: what the key frames taught us.
+      cv::Mat plate;
+      background->colour().convertTo(plate, CV_8UC3);
+      cv::imwrite((fs::path(debug) / "completed_background.png").string(), plate);
+      cv::imwrite((fs::path(debug) / "never_seen.png").string(), never_seen_background);
+      for (size_t k = 0; k < keys.size(); ++k) {
+        cv::Mat overlay = keys[k].frame.clone();
+        overlay.setTo(cv::Scalar(0, 0, 255), keys[k].person);
+        cv::imwrite((fs::path(debug) / ("key_" + std::to_string(k) + ".jpg")).string(), overlay);
+      }
+    }
+    rep.background = "completed_from_" + std::to_string(keys.size()) + "_key_frames";
   }
 
   // Colour propagation needs its first pass and a completed background.
   std::vector<cv::Mat> pass_one_masks;
-  cv::Mat never_seen_background;
+  cv::Mat pass_one_only;  // working resolution: pixels only pass one can decide
   if (rep.mode_used == "propagate") {
     PropagationPlanner planner(*background, o.params);
     std::vector<cv::Mat> small_frames, small_masks;
@@ -361,7 +456,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
     }
     cv::Mat known;
     const BackgroundModel completed = complete_background(small_frames, small_masks, planner.working_background(), known);
-    never_seen_background = known == 0;
+    pass_one_only = known == 0;
     background = completed.resized(frame_size);
   }
 
@@ -385,9 +480,26 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
         r.confidence = 1.0;
       } else {
         r = extractor->process(frame);
+        if (!never_seen_background.empty() && r.found) {
+          // Pixels no key frame ever showed as background were covered by the
+          // person the whole time: they belong to the person where they touch it.
+          cv::Mat near;
+          cv::dilate(r.mask, near, cv::getStructuringElement(cv::MORPH_ELLIPSE, {11, 11}));
+          cv::Mat labels;
+          const int n = cv::connectedComponents(never_seen_background, labels, 8, CV_32S);
+          std::vector<bool> touches(static_cast<size_t>(n), false);
+          for (int y = 0; y < labels.rows; ++y)
+            for (int x = 0; x < labels.cols; ++x)
+              if (near.at<uchar>(y, x) && labels.at<int>(y, x) > 0) touches[static_cast<size_t>(labels.at<int>(y, x))] = true;
+          for (int y = 0; y < labels.rows; ++y)
+            for (int x = 0; x < labels.cols; ++x)
+              if (touches[static_cast<size_t>(labels.at<int>(y, x))] && labels.at<int>(y, x) > 0) r.mask.at<uchar>(y, x) = 255;
+          fill_holes(r.mask);
+          r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
+        }
         if (!pass_one_masks.empty()) {
           // Where no sample ever showed the background, trust the first pass.
-          cv::Mat fill = pass_one_masks[static_cast<size_t>(i)] & never_seen_background;
+          cv::Mat fill = pass_one_masks[static_cast<size_t>(i)] & pass_one_only;
           if (cv::countNonZero(fill) > 0) {
             cv::Mat up;
             cv::resize(fill, up, frame_size, 0, 0, cv::INTER_LINEAR);
@@ -412,7 +524,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
         sheet.push_back({frame.clone(), r.mask.clone(), "frame " + std::to_string(index)});
         ++next_sheet;
       }
-      const double base = rep.mode_used == "propagate" ? 0.5 : 0.05;
+      const double base = (rep.mode_used == "propagate" || rep.mode_used == "segment") ? 0.5 : 0.05;
       report(progress, base + (0.97 - base) * (i + 1) / range.size(),
              "masks: frame " + std::to_string(i + 1) + "/" + std::to_string(range.size()));
     }

@@ -21,7 +21,13 @@ struct SilhouetteJobOptions {
   std::filesystem::path clean_plate;   // image or video of the empty scene; "" = none
   std::string mattes;                  // the user's own mattes (folder or pattern); "" = automatic
   std::optional<CameraModel> camera;   // from a calibration file; else the default guess
-  std::string mode = "auto";           // "auto", "fast" (background subtraction), "propagate"
+  // "fast": background subtraction; "segment": for people who stay on one spot,
+  // the background behind them learned from segmented key frames (needs the
+  // optional model); "propagate": GrabCut colour propagation (no model);
+  // "auto": fast when the person moves about, else segment (or propagate).
+  std::string mode = "auto";
+  std::filesystem::path segmenter_model;  // "" = Segmenter::default_model()
+  int key_frames = 10;                    // segmented frames in mode "segment"
   int median_samples = 31;             // frames sampled for the temporal median
   int contact_sheet_tiles = 12;
   SilhouetteParams params;
@@ -29,7 +35,7 @@ struct SilhouetteJobOptions {
 
 struct SilhouetteJobReport {
   int frames = 0;
-  std::string mode_used;               // "fast", "propagate", "mattes"
+  std::string mode_used;               // "fast", "segment", "propagate", "mattes"
   std::string background;              // "clean_plate", "median", "none"
   double seconds = 0.0;
   double frames_per_second = 0.0;
