@@ -214,9 +214,15 @@ def test_mirrored_or_flipped_projection_would_not_match_masks(walk_clip):
 
 
 def plate_difference(frame, plate, mask, grow_px=4):
+    """Grey-level difference outside the dilated mask.
+
+    Grey (luma) because H.264 yuv420p halves the chroma resolution, which alone
+    changes colour edges (floor checks) by 20+ levels in RGB.
+    """
     grown = cv2.dilate(mask, np.ones((2 * grow_px + 1,) * 2, np.uint8))
     outside = grown == 0
-    diff = np.abs(frame.astype(np.int16) - plate.astype(np.int16)).max(axis=2)[outside]
+    grey = lambda image: cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.int16)
+    diff = np.abs(grey(frame) - grey(plate))[outside]
     return diff.mean(), np.percentile(diff, 99)
 
 
@@ -227,7 +233,7 @@ def test_clean_plate_matches_video_outside_mask(walk_clip):
         frames = read_video(os.path.join(clip["dir"], cam + ".mp4"))
         for f, frame in enumerate(frames):
             mean, p99 = plate_difference(frame, plates[cam], read_mask(clip, cam, f))
-            assert mean < 3.0 and p99 < 16, "%s frame %d: plate differs (mean %.2f, p99 %.1f)" % (cam, f, mean, p99)
+            assert mean < 3.0 and p99 < 10, "%s frame %d: plate differs (mean %.2f, p99 %.1f)" % (cam, f, mean, p99)
         other = clip["cams"][(i + 1) % len(clip["cams"])]
         mean, _ = plate_difference(frames[0], plates[other], read_mask(clip, cam, 0))
         assert mean > 8.0, "the plate of %s would pass for %s: test too weak" % (other, cam)
