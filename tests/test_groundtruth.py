@@ -48,9 +48,10 @@ def need_shared_data():
         missing("shared data not found at %s" % SHARED)
 
 
-def run_tool(*args):
+def run_tool(*args, env=None):
     start = time.time()
-    result = subprocess.run([sys.executable, TOOL] + list(args), capture_output=True, text=True)
+    result = subprocess.run([sys.executable, TOOL] + list(args), capture_output=True, text=True,
+                            env=dict(os.environ, **(env or {})))
     return result, time.time() - start
 
 
@@ -72,7 +73,8 @@ def walk_clip():
 @pytest.fixture(scope="module")
 def procedural_clip():
     need_blender()
-    result, _ = run_tool(*PROCEDURAL_ARGS)
+    # the procedural actor must not need ../shared/data at all
+    result, _ = run_tool(*PROCEDURAL_ARGS, env={"KAGEMUSHA_SHARED_DATA": "/nonexistent"})
     assert result.returncode == 0, result.stderr[-3000:]
     return load_clip(PROCEDURAL_ARGS[-1])
 
