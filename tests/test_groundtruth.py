@@ -162,6 +162,7 @@ def test_outputs_complete(walk_clip):
     for cam in clip["calib"]["cameras"]:
         assert cam["image_size"] == [320, 180] and len(cam["dist"]) == 5
         assert np.allclose(np.array(cam["R"]) @ np.array(cam["R"]).T, np.eye(3), atol=1e-6)
+        assert np.linalg.det(cam["R"]) > 0, "R is a reflection"
         name = cam["name"]
         for f in range(n):
             mask = read_mask(clip, name, f)
@@ -248,3 +249,37 @@ def test_second_run_is_cached(walk_clip):
     key = open(os.path.join(walk_clip["dir"], ".gt_key")).read().strip()
     assert len(key) == 64
     assert not [d for d in os.listdir(CACHE) if ".tmp-" in d or ".old-" in d]
+
+
+def check_left_is_left(clip):
+    """The joint called Left* is on the person's left (catches a mirrored BVH/axis conversion)."""
+    names = clip["j3d"]["joints"]
+    p = np.array(clip["j3d"]["frames"])
+    at = lambda name: p[:, names.index(name)]
+    facing = np.mean([at(s + "ToeBase") - at(s + "Foot") for s in ("Left", "Right")], axis=0)
+    left_of_facing = np.cross([0.0, 0.0, 1.0], facing)
+    hips = np.sum((at("LeftUpLeg") - at("RightUpLeg")) * left_of_facing, axis=1)
+    shoulders = np.sum((at("LeftArm") - at("RightArm")) * left_of_facing, axis=1)
+    assert (hips > 0).all() and (shoulders > 0).all()
+    assert (at("HeadTop")[:, 2] > at("Hips")[:, 2]).all() and (at("Hips")[:, 2] > at("LeftFoot")[:, 2]).all()
+
+
+def test_left_is_left_and_up_is_up(walk_clip):
+    check_left_is_left(walk_clip)
+
+
+def test_procedural_left_is_left(procedural_clip):
+    check_left_is_left(procedural_clip)
+
+
+def test_interrupted_run_leaves_no_complete_folder(tmp_path):
+    need_blender()
+    out = tmp_path / "clip"
+    command = [sys.executable, TOOL, "--actor", "procedural", "--frames", "0:4", "--fps", "24",
+               "--size", "64x48", "--cameras", "1", "-o", str(out)]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               start_new_session=True)
+    time.sleep(3)
+    os.killpg(process.pid, 15)          # our own process group only
+    process.wait(timeout=30)
+    assert not out.exists(), "an interrupted render must not leave DIR"
