@@ -148,7 +148,7 @@ def build_parser():
                         "who stay on one spot, segment (learned segmenter on key frames, optional model from "
                         "tools/setup_isnet.py) or else propagate (GrabCut colour propagation)")
     p.add_argument("--segmenter-model", metavar="ONNX", help="segmenter model (default: the one setup_isnet.py made)")
-    p.add_argument("--key-frames", type=int, default=10, metavar="N", help="segmented key frames in mode segment")
+    p.add_argument("--key-frames", type=int, default=12, metavar="N", help="segmented key frames in mode segment")
     p.add_argument("--work-size", type=int, default=480, metavar="PX", help="working resolution, longer side")
     p.add_argument("--no-refine", action="store_true", help="skip the full-resolution boundary refinement")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")

@@ -188,7 +188,7 @@ void bind_silhouettes(py::module_& m) {
       py::arg("video"), py::arg("output"), py::arg("frames") = "", py::arg("clean_plate") = "",
       py::arg("mattes") = "", py::arg("calibration") = "", py::arg("camera") = "", py::arg("mode") = "auto",
       py::arg("work_long_side") = 480, py::arg("refine_boundary") = true, py::arg("segmenter_model") = "",
-      py::arg("key_frames") = 10, py::arg("progress") = nullptr,
+      py::arg("key_frames") = 12, py::arg("progress") = nullptr,
       "Masks of the person in every frame, written as a new take folder. Returns a report dict.");
   m.def(
       "segmenter_model",

@@ -217,24 +217,50 @@ BackgroundModel complete_background(const std::vector<cv::Mat>& small_frames, co
     cv::dilate(person_masks[i], grown, grow);
     clear[i] = grown == 0;
   }
-  for (int y = 0; y < size.height; ++y) {
-    std::vector<float> values[3];
-    for (int x = 0; x < size.width; ++x) {
-      for (auto& v : values) v.clear();
-      for (size_t i = 0; i < small_frames.size(); ++i) {
-        if (!clear[i].at<uchar>(y, x)) continue;
-        const cv::Vec3b p = small_frames[i].at<cv::Vec3b>(y, x);
-        for (int c = 0; c < 3; ++c) values[c].push_back(p[c]);
+  // Where the person stood in most key frames the median shows the person,
+  // so a sample that merely matches the median there is a body part the
+  // segmenter missed, not background: only samples that differ from the
+  // median count. Elsewhere the median is background and samples must agree
+  // with one another.
+  cv::Mat coverage = cv::Mat::zeros(size, CV_32F);
+  for (const auto& m : person_masks) cv::add(coverage, cv::Scalar(1.0f / person_masks.size()), coverage, m);
+  constexpr float kAgreement = 18.0f * 1.732f;      // colour distance (3 channels)
+  constexpr float kDiffersFromMedian = 24.0f * 1.732f;
+  cv::parallel_for_(cv::Range(0, size.height), [&](const cv::Range& rows) {
+    std::vector<cv::Vec3f> values;
+    for (int y = rows.start; y < rows.end; ++y) {
+      for (int x = 0; x < size.width; ++x) {
+        const cv::Vec3f median = median_small.colour().at<cv::Vec3f>(y, x);
+        const bool median_is_person = coverage.at<float>(y, x) >= 0.4f;
+        values.clear();
+        for (size_t i = 0; i < small_frames.size(); ++i) {
+          if (!clear[i].at<uchar>(y, x)) continue;
+          const cv::Vec3f v(small_frames[i].at<cv::Vec3b>(y, x));
+          if (median_is_person && cv::norm(v - median) < kDiffersFromMedian) continue;
+          values.push_back(v);
+        }
+        if (values.empty()) continue;
+        int best_votes = 0;
+        cv::Vec3f best_sum;
+        for (const auto& v : values) {
+          int votes = 0;
+          cv::Vec3f sum(0, 0, 0);
+          for (const auto& w : values) {
+            if (cv::norm(v - w) < kAgreement) {
+              ++votes;
+              sum += w;
+            }
+          }
+          if (votes > best_votes) {
+            best_votes = votes;
+            best_sum = sum;
+          }
+        }
+        colour.at<cv::Vec3f>(y, x) = best_sum / static_cast<float>(best_votes);
+        known.at<uchar>(y, x) = 255;
       }
-      if (values[0].empty()) continue;
-      for (int c = 0; c < 3; ++c) {
-        auto mid = values[c].begin() + static_cast<long>(values[c].size() / 2);
-        std::nth_element(values[c].begin(), mid, values[c].end());
-        colour.at<cv::Vec3f>(y, x)[c] = *mid;
-      }
-      known.at<uchar>(y, x) = 255;
     }
-  }
+  });
   cv::Mat plate;
   colour.convertTo(plate, CV_8UC3);
   BackgroundModel completed = BackgroundModel::from_plate({plate});
@@ -273,7 +299,9 @@ std::vector<KeyFrame> segment_key_frames(VideoSource& video, FrameRange range, c
     last_box = box;
     const cv::Rect crop = square_around(*box, frame.size(), 1.35);
     const cv::Mat probability = segmenter.probability(frame, crop);
-    cv::Mat person = probability > 0.5f;
+    // A low threshold: a key frame that calls a faint body part background
+    // would teach the body's colour as background, so lean towards "person".
+    cv::Mat person = probability > 0.15f;
     RegionParams region = params.region;
     region.open_radius = 2;
     region.close_radius = 4;

@@ -82,20 +82,18 @@ PersonSelection select_person(const cv::Mat& mask, const std::optional<cv::Rect>
   kept[static_cast<size_t>(best - components.begin())] = true;
   cv::Rect box = best->box;
   double area = best->area;
-  // Grow the person by every sizeable piece within reach, until nothing changes.
-  for (bool grew = true; grew;) {
-    grew = false;
-    const double attach_px = params.attach_distance * std::max(reach.height, reach.width);
-    for (size_t i = 0; i < components.size(); ++i) {
-      if (kept[i]) continue;
-      const Component& c = components[i];
-      if (gap_between(c.box, reach) <= attach_px && c.area >= params.attach_min_area * area) {
-        kept[i] = true;
-        box |= c.box;
-        reach |= c.box;
-        area += c.area;
-        grew = true;
-      }
+  // Add every sizeable piece within reach of the person. The reach does not
+  // grow with what is added, so a chain of blobs cannot walk off across the
+  // floor.
+  const double attach_px = params.attach_distance * std::max(reach.height, reach.width);
+  const double seed_area = area;
+  for (size_t i = 0; i < components.size(); ++i) {
+    if (kept[i]) continue;
+    const Component& c = components[i];
+    if (gap_between(c.box, reach) <= attach_px && c.area >= params.attach_min_area * seed_area) {
+      kept[i] = true;
+      box |= c.box;
+      area += c.area;
     }
   }
   if (area < min_area) return result;

@@ -27,7 +27,7 @@ struct SilhouetteJobOptions {
   // "auto": fast when the person moves about, else segment (or propagate).
   std::string mode = "auto";
   std::filesystem::path segmenter_model;  // "" = Segmenter::default_model()
-  int key_frames = 10;                    // segmented frames in mode "segment"
+  int key_frames = 12;                    // segmented frames in mode "segment"
   int median_samples = 31;             // frames sampled for the temporal median
   int contact_sheet_tiles = 12;
   SilhouetteParams params;
