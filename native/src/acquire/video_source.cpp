@@ -103,6 +103,16 @@ void VideoSource::seek(int index) {
   next_index_ = index;
 }
 
+bool VideoSource::skip() {
+  if (next_index_ >= info_.frame_count) return false;
+  if (!capture_.grab()) {
+    cv::Mat frame;
+    return read(frame);  // same end-of-stream and truncation handling
+  }
+  ++next_index_;
+  return true;
+}
+
 bool VideoSource::read(cv::Mat& frame) {
   if (next_index_ >= info_.frame_count) return false;
   if (!capture_.read(frame) || frame.empty()) {

@@ -114,11 +114,13 @@ std::vector<cv::Mat> sample_frames(VideoSource& video, FrameRange range, int wan
   size_t next = 0;
   cv::Mat frame;
   for (int i = 0; i < range.size() && next < picks.size(); ++i) {
-    if (!video.read(frame)) break;
-    if (i == picks[next]) {
-      samples.push_back(frame.clone());
-      ++next;
+    if (i != picks[next]) {
+      if (!video.skip()) break;  // decode without the colour conversion
+      continue;
     }
+    if (!video.read(frame)) break;
+    samples.push_back(frame.clone());
+    ++next;
   }
   return samples;
 }
@@ -141,6 +143,24 @@ std::vector<cv::Mat> load_clean_plate(const fs::path& path, cv::Size frame_size,
   return frames;
 }
 
+// The temporal median at two resolutions: every sample at the working size
+// (what classifies pixels), a few at full size (only the boundary band reads
+// it), which keeps the median of a 1080p clip to a fraction of a second.
+struct MedianBackgrounds {
+  BackgroundModel full;
+  BackgroundModel working;
+};
+
+MedianBackgrounds median_backgrounds(const std::vector<cv::Mat>& samples, const SilhouetteParams& params) {
+  const cv::Size work = working_size(samples.front().size(), params.work_long_side);
+  std::vector<cv::Mat> small(samples.size());
+  for (size_t i = 0; i < samples.size(); ++i) cv::resize(samples[i], small[i], work, 0, 0, cv::INTER_AREA);
+  std::vector<cv::Mat> few;
+  for (int pick : contact_sheet_picks(static_cast<int>(samples.size()), 9)) few.push_back(samples[static_cast<size_t>(pick)]);
+  BackgroundModel working = BackgroundModel::from_median(small);
+  return {BackgroundModel::from_median_with_noise(few, working), working};
+}
+
 struct ModeDecision {
   std::string mode;
   std::string reason;
@@ -151,11 +171,11 @@ struct ModeDecision {
 // person travels relative to their own size: someone who stays on one spot
 // (lunging, dancing in place) needs colour propagation instead.
 ModeDecision decide_mode(const std::vector<cv::Mat>& samples, const BackgroundModel& background,
-                         const SilhouetteParams& params) {
+                         const BackgroundModel& working, const SilhouetteParams& params) {
   SilhouetteParams probe_params = params;
   probe_params.refine_boundary = false;
   probe_params.adapt_rate = 0;
-  SilhouetteExtractor probe(background, probe_params);
+  SilhouetteExtractor probe(background, working, probe_params);
   std::vector<cv::Rect> boxes;
   for (const auto& f : samples) {
     probe.reset_track();
@@ -395,6 +415,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
 
   // Background, or the user's mattes.
   std::optional<BackgroundModel> background;
+  std::optional<BackgroundModel> working_median;  // set while `background` is the plain median
   std::vector<fs::path> matte_files;
   std::vector<cv::Mat> samples;
   if (!o.mattes.empty()) {
@@ -407,13 +428,18 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
     rep.mode_used = "fast";
   } else {
     report(progress, 0.01, "sampling frames for the background");
+    auto t0 = Clock::now();
     samples = sample_frames(video, range, std::min(o.median_samples, range.size()));
-    background = BackgroundModel::from_median(samples);
+    auto t1 = Clock::now();
+    MedianBackgrounds medians = median_backgrounds(samples, o.params);
+    background = medians.full;
+    working_median = medians.working;
+    if (std::getenv("KAGEMUSHA_TIMING")) fprintf(stderr, "sample %.3f median %.3f\n", std::chrono::duration<double>(t1-t0).count(), seconds_since(t1));
     rep.background = "median";
     rep.mode_used = o.mode == "auto" ? "" : o.mode;
   }
   if (background && rep.mode_used.empty()) {
-    ModeDecision d = decide_mode(samples, *background, o.params);
+    ModeDecision d = decide_mode(samples, *background, *working_median, o.params);
     if (d.mode == "propagate" && model) {
       d.mode = "segment";
     } else if (d.mode == "propagate") {
@@ -493,10 +519,14 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
   const std::vector<int> sheet_picks = contact_sheet_picks(range.size(), o.contact_sheet_tiles);
   size_t next_sheet = 0;
   double area_sum = 0;
+  double process_s = 0, write_s = 0;
   auto write_payload = [&](const fs::path& staging) {
     std::optional<SilhouetteExtractor> extractor;
     SilhouetteParams params = o.params;
-    if (background) extractor.emplace(*background, params);
+    if (background && working_median && rep.mode_used == "fast")
+      extractor.emplace(*background, *working_median, params);
+    else if (background)
+      extractor.emplace(*background, params);
     FrameProducer producer(video, range);
     cv::Mat frame;
     for (int i = 0; producer.next(frame); ++i) {
@@ -507,7 +537,9 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
         r.found = r.area_fraction > 0;
         r.confidence = 1.0;
       } else {
+        auto tp = Clock::now();
         r = extractor->process(frame);
+        process_s += seconds_since(tp);
         if (!never_seen_background.empty() && r.found) {
           // Pixels no key frame ever showed as background were covered by the
           // person the whole time: they belong to the person where they touch it.
@@ -543,7 +575,9 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
       tf.index = index;
       tf.mask = mask_relative_path(index);
       tf.quality = quality_of(r);
+      auto tw = Clock::now();
       write_mask_png(staging / tf.mask, r.mask);
+      write_s += seconds_since(tw);
       take.frames.push_back(tf);
       rep.frames_without_person += r.found ? 0 : 1;
       rep.frames_with_second_person += r.second_person ? 1 : 0;
@@ -556,6 +590,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
       report(progress, base + (0.97 - base) * (i + 1) / range.size(),
              "masks: frame " + std::to_string(i + 1) + "/" + std::to_string(range.size()));
     }
+    if (std::getenv("KAGEMUSHA_TIMING")) fprintf(stderr, "process %.3f write %.3f\n", process_s, write_s);
     if (static_cast<int>(take.frames.size()) != range.size())
       throw VideoError("'" + o.video.string() + "' ended after " + std::to_string(take.frames.size()) +
                        " of the requested " + std::to_string(range.size()) + " frames");

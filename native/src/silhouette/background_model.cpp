@@ -80,6 +80,29 @@ BackgroundModel BackgroundModel::from_median(const std::vector<cv::Mat>& samples
   return model;
 }
 
+BackgroundModel BackgroundModel::from_median_with_noise(const std::vector<cv::Mat>& samples,
+                                                       const BackgroundModel& noise_source) {
+  check_samples(samples, "background");
+  BackgroundModel model;
+  const int rows = samples[0].rows, cols = samples[0].cols, n = static_cast<int>(samples.size());
+  model.colour_.create(rows, cols, CV_32FC3);
+  cv::parallel_for_(cv::Range(0, rows), [&](const cv::Range& range) {
+    std::vector<uchar> values(static_cast<size_t>(n));
+    for (int y = range.start; y < range.end; ++y) {
+      auto* out = model.colour_.ptr<cv::Vec3f>(y);
+      for (int x = 0; x < cols; ++x)
+        for (int c = 0; c < 3; ++c) {
+          for (int i = 0; i < n; ++i) values[i] = samples[i].ptr<cv::Vec3b>(y)[x][c];
+          auto mid = values.begin() + n / 2;
+          std::nth_element(values.begin(), mid, values.end());
+          out[x][c] = *mid;
+        }
+    }
+  });
+  cv::resize(noise_source.noise(), model.noise_, samples[0].size(), 0, 0, cv::INTER_LINEAR);
+  return model;
+}
+
 void BackgroundModel::adapt(const cv::Mat& frame, const cv::Mat& foreground, float rate) {
   if (rate <= 0.f) return;
   CV_Assert(frame.size() == colour_.size() && foreground.size() == colour_.size());

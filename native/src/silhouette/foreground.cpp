@@ -69,4 +69,24 @@ void refine_in_band(const cv::Mat& frame, const BackgroundModel& background, con
   });
 }
 
+void refine_in_band_roi(const cv::Mat& frame, const BackgroundModel& background, cv::Point origin,
+                        const ForegroundParams& params, const cv::Mat& band, float threshold, cv::Mat& mask) {
+  CV_Assert(band.size() == frame.size() && mask.size() == frame.size());
+  CV_Assert(origin.x >= 0 && origin.y >= 0 && origin.x + frame.cols <= background.size().width &&
+            origin.y + frame.rows <= background.size().height);
+  cv::parallel_for_(cv::Range(0, frame.rows), [&](const cv::Range& rows) {
+    for (int y = rows.start; y < rows.end; ++y) {
+      const auto* in_band = band.ptr<uchar>(y);
+      const auto* in = frame.ptr<cv::Vec3b>(y);
+      const auto* bg = background.colour().ptr<cv::Vec3f>(origin.y + y) + origin.x;
+      const auto* noise = background.noise().ptr<float>(origin.y + y) + origin.x;
+      auto* out = mask.ptr<uchar>(y);
+      for (int x = 0; x < frame.cols; ++x) {
+        if (!in_band[x]) continue;
+        out[x] = pixel_score(in[x], bg[x], noise[x], params) > threshold ? 255 : 0;
+      }
+    }
+  });
+}
+
 }  // namespace kagemusha

@@ -74,10 +74,15 @@ PersonSelection select_person(const cv::Mat& mask, const std::optional<cv::Rect>
   });
   if (best == components.end()) return result;
 
-  // The person's extent: last frame's box (a body split into pieces by a
-  // background-coloured belt or shirt is still one person), else the seed.
+  // Pieces are attached by their distance to the main body, measured against
+  // the body's size (last frame's box where that is larger, so a body split
+  // in two by a background-coloured belt stays one person). The distance is
+  // to the main piece only: a box that already holds a stray blob would keep
+  // it forever.
   cv::Rect reach = best->box;
-  if (previous_box && !previous_box->empty() && (best->box & *previous_box).area() > 0) reach |= *previous_box;
+  double body_size = std::max(best->box.height, best->box.width);
+  if (previous_box && !previous_box->empty() && (best->box & *previous_box).area() > 0)
+    body_size = std::max<double>(body_size, std::max(previous_box->height, previous_box->width));
   std::vector<bool> kept(components.size(), false);
   kept[static_cast<size_t>(best - components.begin())] = true;
   cv::Rect box = best->box;
@@ -85,7 +90,7 @@ PersonSelection select_person(const cv::Mat& mask, const std::optional<cv::Rect>
   // Add every sizeable piece within reach of the person. The reach does not
   // grow with what is added, so a chain of blobs cannot walk off across the
   // floor.
-  const double attach_px = params.attach_distance * std::max(reach.height, reach.width);
+  const double attach_px = params.attach_distance * body_size;
   const double seed_area = area;
   for (size_t i = 0; i < components.size(); ++i) {
     if (kept[i]) continue;

@@ -80,22 +80,50 @@ void SilhouetteExtractor::finish(const cv::Mat& frame, const cv::Mat& small_mask
   }
   result.confidence = evidence_fraction(small_mask, small_score);
 
-  cv::Mat up;
-  cv::resize(small_mask, up, frame.size(), 0, 0, cv::INTER_LINEAR);
-  cv::Mat full = up >= 128;
-  if (refine && params_.refine_boundary && frame.size() != work_size_ && result.found) {
-    // The interpolated transition zone marks where the low-resolution answer is
-    // uncertain; widen it a little and decide those pixels at full resolution.
-    cv::Mat band = (up > 0) & (up < 255);
-    cv::dilate(band, band, disc(1));
-    refine_in_band(frame, background_full_, params_.foreground, band, params_.keep_threshold, full);
-    cv::morphologyEx(full, full, cv::MORPH_OPEN, disc(1));
-  }
-  result.mask = full;
+  // Full resolution only inside the person's box: everything outside is 0,
+  // and 1080p frames are 16x the working size.
+  cv::Mat full = cv::Mat::zeros(frame.size(), CV_8U);
   const double sx = static_cast<double>(frame.cols) / work_size_.width;
   const double sy = static_cast<double>(frame.rows) / work_size_.height;
+  if (result.found) {
+    const cv::Rect small_roi = (cv::boundingRect(small_mask) + cv::Size(4, 4) - cv::Point(2, 2)) &
+                               cv::Rect(0, 0, work_size_.width, work_size_.height);
+    const cv::Rect roi = scale_rect(small_roi, sx, sy, frame.size());
+    // Upsample with pixel centres aligned: full-res pixel (x, y) samples the
+    // working image at ((x + 0.5) / sx - 0.5, (y + 0.5) / sy - 0.5).
+    cv::Mat map_x(roi.size(), CV_32F), map_y(roi.size(), CV_32F);
+    for (int x = 0; x < roi.width; ++x)
+      map_x.at<float>(0, x) = static_cast<float>((roi.x + x + 0.5) / sx - 0.5);
+    for (int y = 1; y < roi.height; ++y) map_x.row(0).copyTo(map_x.row(y));
+    for (int y = 0; y < roi.height; ++y) map_y.row(y).setTo(static_cast<float>((roi.y + y + 0.5) / sy - 0.5));
+    cv::Mat up;
+    cv::remap(small_mask, up, map_x, map_y, cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar(0));
+    cv::Mat full_roi = full(roi);
+    full_roi.setTo(255, up >= 128);
+    if (refine && params_.refine_boundary && frame.size() != work_size_) {
+      // The interpolated transition zone marks where the low-resolution answer
+      // is uncertain; widen it a little and decide those pixels at full resolution.
+      cv::Mat band = (up > 0) & (up < 255);
+      cv::dilate(band, band, disc(1));
+      const BackgroundModel& bg = background_full_;
+      cv::Mat frame_roi = frame(roi);
+      refine_in_band_roi(frame_roi, bg, roi.tl(), params_.foreground, band, params_.keep_threshold, full_roi);
+      cv::morphologyEx(full_roi, full_roi, cv::MORPH_OPEN, disc(1));
+    }
+  }
+  result.mask = full;
   result.box = result.found ? scale_rect(*previous_box_, sx, sy, frame.size()) : cv::Rect();
   result.area_fraction = static_cast<double>(cv::countNonZero(full)) / static_cast<double>(full.total());
+}
+
+SilhouetteExtractor::SilhouetteExtractor(const BackgroundModel& full_resolution_background,
+                                         const BackgroundModel& working_background, const SilhouetteParams& params)
+    : SilhouetteExtractor(full_resolution_background, params) {
+  if (working_background.size() != work_size_)
+    throw InputError("working background is " + std::to_string(working_background.size().width) + "x" +
+                     std::to_string(working_background.size().height) + ", expected " +
+                     std::to_string(work_size_.width) + "x" + std::to_string(work_size_.height));
+  background_small_ = working_background.resized(work_size_);
 }
 
 SilhouetteResult SilhouetteExtractor::process(const cv::Mat& frame) {

@@ -73,7 +73,7 @@ void write_take(const fs::path& take_dir, const Take& take,
 void write_mask_png(const fs::path& path, const cv::Mat& mask) {
   CV_Assert(mask.type() == CV_8U);
   fs::create_directories(path.parent_path());
-  const std::vector<int> bilevel = {cv::IMWRITE_PNG_BILEVEL, 1, cv::IMWRITE_PNG_COMPRESSION, 6};
+  const std::vector<int> bilevel = {cv::IMWRITE_PNG_BILEVEL, 1, cv::IMWRITE_PNG_COMPRESSION, 1};
   if (!cv::imwrite(path.string(), mask, bilevel)) throw FileError("cannot write mask '" + path.string() + "'");
 }
 

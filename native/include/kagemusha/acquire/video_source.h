@@ -52,6 +52,9 @@ class VideoSource {
   // frame count its container declares (a truncated file).
   bool read(cv::Mat& frame);
 
+  // Step over the next frame without converting it to BGR (cheaper than read()).
+  bool skip();
+
   // Index of the frame the next read() returns.
   int position() const { return next_index_; }
 

@@ -17,6 +17,10 @@ class BackgroundModel {
   // enough that every pixel is background in more than half the samples.
   static BackgroundModel from_median(const std::vector<cv::Mat>& samples);
 
+  // Median colour at full resolution with the noise level taken from a
+  // (cheaper) model at another resolution.
+  static BackgroundModel from_median_with_noise(const std::vector<cv::Mat>& samples, const BackgroundModel& noise_source);
+
   // Blend `frame` into the model where `foreground` is 0, at `rate` per call.
   void adapt(const cv::Mat& frame, const cv::Mat& foreground, float rate);
 

@@ -31,6 +31,11 @@ cv::Mat foreground_score(const cv::Mat& frame, const BackgroundModel& background
 void refine_in_band(const cv::Mat& frame, const BackgroundModel& background, const ForegroundParams& params,
                     const cv::Mat& band, float threshold, cv::Mat& mask);
 
+// The same on a region: `frame`, `band` and `mask` are views of a region whose
+// top-left corner sits at `origin` in the background model.
+void refine_in_band_roi(const cv::Mat& frame, const BackgroundModel& background, cv::Point origin,
+                        const ForegroundParams& params, const cv::Mat& band, float threshold, cv::Mat& mask);
+
 inline cv::Mat foreground_score(const cv::Mat& frame, const BackgroundModel& background,
                                 const ForegroundParams& params) {
   return foreground_score(frame, background, params, cv::Rect(0, 0, frame.cols, frame.rows));

@@ -46,6 +46,10 @@ cv::Size working_size(cv::Size frame_size, int long_side);
 class SilhouetteExtractor {
  public:
   SilhouetteExtractor(const BackgroundModel& full_resolution_background, const SilhouetteParams& params);
+  // With a separately built working-resolution model (e.g. a median over more
+  // samples than is affordable at full resolution).
+  SilhouetteExtractor(const BackgroundModel& full_resolution_background, const BackgroundModel& working_background,
+                      const SilhouetteParams& params);
 
   // Fast mode (background subtraction); frames in clip order.
   SilhouetteResult process(const cv::Mat& frame);
