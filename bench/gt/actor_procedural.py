@@ -152,6 +152,8 @@ def _materials(fields):
     }
     mats = {}
     for name, spec in specs.items():
+        # object coordinates of the unit spheres: ~8 units per metre of body part
+        spec = dict(spec, scale=spec.get("scale", 0.05) * 8)
         mats[name] = materials.make_material("proc_" + name, spec, coords=materials.object_coordinates)
         mats[name].shadow_method = "NONE"
     return mats
