@@ -17,14 +17,15 @@ all: build
 deps:
 	@tools/install_deps.sh
 
-$(BUILD)/CMakeCache.txt: CMakeLists.txt native/CMakeLists.txt native/tests/CMakeLists.txt native/python/CMakeLists.txt | deps
-	cmake -S . -B $(BUILD) -DCMAKE_BUILD_TYPE=Release -DKAGEMUSHA_PYTHON=$(PYTHON)
-
-build: deps $(BUILD)/CMakeCache.txt
+# Configure every time (a second or two when nothing changed), so a build
+# folder configured differently, e.g. by pip, is put back to the full build.
+build: deps
+	cmake -S . -B $(BUILD) -DCMAKE_BUILD_TYPE=Release -DKAGEMUSHA_PYTHON=$(PYTHON) \
+	  -DKAGEMUSHA_BUILD_TESTS=ON -DKAGEMUSHA_BUILD_PYTHON=ON
 	cmake --build $(BUILD) -j$(JOBS)
 
 test-native: build
-	cd $(BUILD) && ctest --output-on-failure -j$(JOBS)
+	cd $(BUILD) && ctest --output-on-failure --no-tests=error -j$(JOBS)
 
 test-python: build
 	$(PYTHON) -m pytest -q tests

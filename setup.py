@@ -23,14 +23,17 @@ class CMakeExtension(Extension):
 
 class CMakeBuild(build_ext):
     def build_extension(self, ext):
-        build_dir = Path(os.environ.get("KAGEMUSHA_CMAKE_BUILD_DIR") or Path(self.build_temp) / "cmake")
+        reuse = os.environ.get("KAGEMUSHA_CMAKE_BUILD_DIR")
+        build_dir = Path(reuse or Path(self.build_temp) / "cmake")
         build_dir.mkdir(parents=True, exist_ok=True)
         jobs = str(os.cpu_count() or 2)
-        subprocess.run(
-            ["cmake", "-S", str(ROOT), "-B", str(build_dir), "-DCMAKE_BUILD_TYPE=Release",
-             f"-DKAGEMUSHA_PYTHON={sys.executable}", "-DKAGEMUSHA_BUILD_TESTS=OFF"],
-            check=True,
-        )
+        configure = ["cmake", "-S", str(ROOT), "-B", str(build_dir), "-DCMAKE_BUILD_TYPE=Release",
+                     f"-DKAGEMUSHA_PYTHON={sys.executable}"]
+        if not reuse:
+            # A private build folder needs only the module; a reused one keeps
+            # its tests (it is usually the developer's build/).
+            configure.append("-DKAGEMUSHA_BUILD_TESTS=OFF")
+        subprocess.run(configure, check=True)
         subprocess.run(["cmake", "--build", str(build_dir), "--target", "kagemusha_native", "-j", jobs], check=True)
         built = sorted((build_dir / "python").glob("kagemusha_native*.so"))
         if not built:

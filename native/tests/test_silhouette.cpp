@@ -1,4 +1,7 @@
 #include <gtest/gtest.h>
+#include <ImfArray.h>
+#include <ImfRgbaFile.h>
+#include <opencv2/imgcodecs.hpp>
 
 #include <random>
 
@@ -7,6 +10,7 @@
 
 #include "kagemusha/pipeline/silhouette_job.h"
 #include "kagemusha/silhouette/contact_sheet.h"
+#include "kagemusha/silhouette/matte_import.h"
 #include "kagemusha/silhouette/silhouette_extractor.h"
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/util/errors.h"
@@ -203,4 +207,37 @@ TEST(ContactSheet, PicksSpreadFramesIncludingTheEnds) {
   EXPECT_EQ(picks.front(), 0);
   EXPECT_EQ(picks.back(), 99);
   EXPECT_EQ(contact_sheet_picks(3, 10).size(), 3u);
+}
+
+TEST(MatteImport, ReadsExrAlphaAndPngSequences) {
+  kagemusha::testing::TempDir dir("mattes");
+  // EXR with alpha: coverage 0.7 inside a box, 0.3 elsewhere (threshold 0.5).
+  const int w = 64, h = 48;
+  {
+    Imf::Array2D<Imf::Rgba> pixels(h, w);
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x) {
+        const bool inside = x >= 10 && x < 30 && y >= 5 && y < 40;
+        pixels[y][x] = Imf::Rgba(0.1f, 0.1f, 0.1f, inside ? 0.7f : 0.3f);
+      }
+    Imf::RgbaOutputFile out((dir.path() / "shot_0003.exr").c_str(), w, h, Imf::WRITE_RGBA);
+    out.setFrameBuffer(&pixels[0][0], 1, w);
+    out.writePixels(h);
+  }
+  const auto files = list_matte_files((dir.path() / "shot_%04d.exr").string(), 3, 1);
+  ASSERT_EQ(files.size(), 1u);
+  const cv::Mat m = read_matte(files[0], {w, h});
+  EXPECT_EQ(cv::countNonZero(m), 20 * 35);
+  EXPECT_THROW(read_matte(files[0], {w + 1, h}), InputError);
+  EXPECT_THROW(list_matte_files((dir.path() / "shot_%04d.exr").string(), 3, 2), FileError);  // frame 4 missing
+  // A folder of 16-bit grey PNGs, in name order.
+  std::filesystem::create_directories(dir.path() / "png");
+  for (int i = 0; i < 3; ++i) {
+    cv::Mat grey(h, w, CV_16U, cv::Scalar(i == 1 ? 60000 : 1000));
+    cv::imwrite((dir.path() / "png" / ("m" + std::to_string(i) + ".png")).string(), grey);
+  }
+  const auto pngs = list_matte_files((dir.path() / "png").string(), 0, 3);
+  ASSERT_EQ(pngs.size(), 3u);
+  EXPECT_EQ(cv::countNonZero(read_matte(pngs[1], {w, h})), w * h);
+  EXPECT_EQ(cv::countNonZero(read_matte(pngs[0], {w, h})), 0);
 }

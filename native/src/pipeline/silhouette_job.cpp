@@ -143,22 +143,48 @@ std::vector<cv::Mat> load_clean_plate(const fs::path& path, cv::Size frame_size,
   return frames;
 }
 
-// The temporal median at two resolutions: every sample at the working size
-// (what classifies pixels), a few at full size (only the boundary band reads
-// it), which keeps the median of a 1080p clip to a fraction of a second.
+// Samples for the temporal median at two resolutions: every sample at the
+// working size (what classifies pixels), a few at full size (only the
+// boundary band and the mode decision read them). Memory stays small even for
+// 8K footage, and the median of a 1080p clip takes a fraction of a second.
+struct BackgroundSamples {
+  std::vector<cv::Mat> working;
+  std::vector<cv::Mat> full;
+};
+
+BackgroundSamples sample_background(VideoSource& video, FrameRange range, int wanted, cv::Size work, int full_wanted) {
+  const std::vector<int> picks = contact_sheet_picks(range.size(), std::max(1, wanted));
+  const std::vector<int> full_picks = contact_sheet_picks(static_cast<int>(picks.size()), full_wanted);
+  BackgroundSamples samples;
+  video.seek(range.begin);
+  size_t next = 0, next_full = 0;
+  cv::Mat frame;
+  for (int i = 0; i < range.size() && next < picks.size(); ++i) {
+    if (i != picks[next]) {
+      if (!video.skip()) break;  // decode without the colour conversion
+      continue;
+    }
+    if (!video.read(frame)) break;
+    cv::Mat small;
+    cv::resize(frame, small, work, 0, 0, cv::INTER_AREA);
+    samples.working.push_back(small);
+    if (next_full < full_picks.size() && full_picks[next_full] == static_cast<int>(next)) {
+      samples.full.push_back(frame.clone());
+      ++next_full;
+    }
+    ++next;
+  }
+  return samples;
+}
+
 struct MedianBackgrounds {
   BackgroundModel full;
   BackgroundModel working;
 };
 
-MedianBackgrounds median_backgrounds(const std::vector<cv::Mat>& samples, const SilhouetteParams& params) {
-  const cv::Size work = working_size(samples.front().size(), params.work_long_side);
-  std::vector<cv::Mat> small(samples.size());
-  for (size_t i = 0; i < samples.size(); ++i) cv::resize(samples[i], small[i], work, 0, 0, cv::INTER_AREA);
-  std::vector<cv::Mat> few;
-  for (int pick : contact_sheet_picks(static_cast<int>(samples.size()), 9)) few.push_back(samples[static_cast<size_t>(pick)]);
-  BackgroundModel working = BackgroundModel::from_median(small);
-  return {BackgroundModel::from_median_with_noise(few, working), working};
+MedianBackgrounds median_backgrounds(const BackgroundSamples& samples) {
+  BackgroundModel working = BackgroundModel::from_median(samples.working);
+  return {BackgroundModel::from_median_with_noise(samples.full, working), working};
 }
 
 struct ModeDecision {
@@ -417,7 +443,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
   std::optional<BackgroundModel> background;
   std::optional<BackgroundModel> working_median;  // set while `background` is the plain median
   std::vector<fs::path> matte_files;
-  std::vector<cv::Mat> samples;
+  BackgroundSamples samples;
   if (!o.mattes.empty()) {
     matte_files = list_matte_files(o.mattes, range.begin, range.size());
     rep.mode_used = "mattes";
@@ -429,9 +455,10 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
   } else {
     report(progress, 0.01, "sampling frames for the background");
     auto t0 = Clock::now();
-    samples = sample_frames(video, range, std::min(o.median_samples, range.size()));
+    samples = sample_background(video, range, std::min(o.median_samples, range.size()),
+                                working_size(frame_size, o.params.work_long_side), 9);
     auto t1 = Clock::now();
-    MedianBackgrounds medians = median_backgrounds(samples, o.params);
+    MedianBackgrounds medians = median_backgrounds(samples);
     background = medians.full;
     working_median = medians.working;
     if (std::getenv("KAGEMUSHA_TIMING")) fprintf(stderr, "sample %.3f median %.3f\n", std::chrono::duration<double>(t1-t0).count(), seconds_since(t1));
@@ -439,7 +466,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
     rep.mode_used = o.mode == "auto" ? "" : o.mode;
   }
   if (background && rep.mode_used.empty()) {
-    ModeDecision d = decide_mode(samples, *background, *working_median, o.params);
+    ModeDecision d = decide_mode(samples.full, *background, *working_median, o.params);
     if (d.mode == "propagate" && model) {
       d.mode = "segment";
     } else if (d.mode == "propagate") {
