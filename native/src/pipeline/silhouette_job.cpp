@@ -5,6 +5,7 @@
 #include <cmath>
 #include <condition_variable>
 #include <deque>
+#include <map>
 #include <mutex>
 #include <thread>
 
@@ -317,6 +318,7 @@ BackgroundModel complete_background(const std::vector<cv::Mat>& small_frames, co
 // contaminated but roughly placed) says the person is, a square crop around
 // them, and the segmenter's person mask, kept to the pieces near the person.
 struct KeyFrame {
+  int offset = 0;  // frame number within the range
   cv::Mat frame;
   cv::Mat person;  // CV_8U 0/255, full resolution
 };
@@ -354,7 +356,7 @@ std::vector<KeyFrame> segment_key_frames(VideoSource& video, FrameRange range, c
     PersonSelection chosen = select_person(clean_mask(person, region), box, region);
     if (!chosen.found) continue;
     fill_holes(chosen.mask);
-    keys.push_back({frame.clone(), chosen.mask});
+    keys.push_back({i, frame.clone(), chosen.mask});
     report(progress, base + span * static_cast<double>(next) / picks.size(),
            "learning the background behind the person, key frame " + std::to_string(next) + "/" +
                std::to_string(picks.size()));
@@ -483,6 +485,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
   // A person who never leaves their spot: learn the background behind them
   // from a few segmented key frames, then subtract it like a clean plate.
   cv::Mat never_seen_background;
+  std::map<int, cv::Mat> segmented;  // key frames' own segmenter masks, by offset in the range
   if (rep.mode_used == "segment") {
     Segmenter segmenter(*model, 1024);
     const std::vector<KeyFrame> keys = segment_key_frames(video, range, *background, o.params, segmenter,
@@ -491,6 +494,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
     std::vector<cv::Mat> frames, masks;
     double height = 0;
     for (const auto& k : keys) {
+      segmented[k.offset] = k.person;
       frames.push_back(k.frame);
       masks.push_back(k.person);
       height = std::max(height, static_cast<double>(cv::boundingRect(k.person).height));
@@ -567,6 +571,12 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
         auto tp = Clock::now();
         r = extractor->process(frame);
         process_s += seconds_since(tp);
+        if (const auto key = segmented.find(i); key != segmented.end() && r.found) {
+          // On a key frame the segmenter's own answer is known too: the union
+          // recovers body parts the completed background still holds.
+          PersonSelection joined = select_person(key->second | r.mask, cv::boundingRect(r.mask), RegionParams{});
+          if (joined.found) r.mask = joined.mask;
+        }
         if (!never_seen_background.empty() && r.found) {
           // Pixels no key frame ever showed as background were covered by the
           // person the whole time: they belong to the person where they touch it.
