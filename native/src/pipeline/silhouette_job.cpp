@@ -331,8 +331,12 @@ std::vector<KeyFrame> segment_key_frames(VideoSource& video, FrameRange range, c
   probe_params.adapt_rate = 0;
   SilhouetteExtractor probe(median, probe_params);
   const std::vector<int> picks = contact_sheet_picks(range.size(), count);
+
+  // Where the person is, roughly: the fast path on a median that holds part
+  // of them finds only what moves (an arm, a leg), so take the union over all
+  // key frames, which spans the whole body of someone who stays on one spot.
   std::vector<KeyFrame> keys;
-  std::optional<cv::Rect> last_box;
+  cv::Rect reach;
   video.seek(range.begin);
   cv::Mat frame;
   size_t next = 0;
@@ -342,26 +346,31 @@ std::vector<KeyFrame> segment_key_frames(VideoSource& video, FrameRange range, c
     ++next;
     probe.reset_track();
     const SilhouetteResult located = probe.process(frame);
-    const std::optional<cv::Rect> box = located.found ? std::optional<cv::Rect>(located.box) : last_box;
-    if (!box) continue;
-    last_box = box;
-    const cv::Rect crop = square_around(*box, frame.size(), 1.35);
-    const cv::Mat probability = segmenter.probability(frame, crop);
+    if (located.found) reach = reach.empty() ? located.box : (reach | located.box);
+    keys.push_back({i, frame.clone(), cv::Mat()});
+  }
+  if (reach.empty()) return {};
+
+  const cv::Rect crop = square_around(reach, frame.size(), 1.15);
+  std::vector<KeyFrame> segmented;
+  for (size_t k = 0; k < keys.size(); ++k) {
+    const cv::Mat probability = segmenter.probability(keys[k].frame, crop);
     // A low threshold: a key frame that calls a faint body part background
     // would teach the body's colour as background, so lean towards "person".
     cv::Mat person = probability > 0.15f;
     RegionParams region = params.region;
     region.open_radius = 2;
     region.close_radius = 4;
-    PersonSelection chosen = select_person(clean_mask(person, region), box, region);
+    PersonSelection chosen = select_person(clean_mask(person, region), reach, region);
+    report(progress, base + span * static_cast<double>(k + 1) / keys.size(),
+           "learning the background behind the person, key frame " + std::to_string(k + 1) + "/" +
+               std::to_string(keys.size()));
     if (!chosen.found) continue;
     fill_holes(chosen.mask);
-    keys.push_back({i, frame.clone(), chosen.mask});
-    report(progress, base + span * static_cast<double>(next) / picks.size(),
-           "learning the background behind the person, key frame " + std::to_string(next) + "/" +
-               std::to_string(picks.size()));
+    keys[k].person = chosen.mask;
+    segmented.push_back(std::move(keys[k]));
   }
-  return keys;
+  return segmented;
 }
 
 FrameQuality quality_of(const SilhouetteResult& r) {
