@@ -57,6 +57,13 @@ cv::Mat draw_person(cv::Mat& frame, int cx, bool shadow) {
   return mask;
 }
 
+fs::path write_video(const fs::path& path, const std::vector<cv::Mat>& frames) {
+  cv::VideoWriter w(path.string(), cv::CAP_FFMPEG, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 30,
+                    frames.front().size());
+  for (const auto& f : frames) w.write(f);
+  return path;
+}
+
 double iou(const cv::Mat& a, const cv::Mat& b) {
   const double inter = cv::countNonZero(a & b), uni = cv::countNonZero(a | b);
   return uni > 0 ? inter / uni : 1.0;
@@ -133,11 +140,7 @@ TEST(Silhouette, FillsHolesButNotOpenBays) {
 TEST(SilhouetteJob, WritesATakeWithOneMaskPerFrameAndAContactSheet) {
   kagemusha::testing::TempDir dir("job");
   const WalkClip clip = walking_clip({480, 270}, 30);
-  const fs::path video = dir.path() / "walk.avi";
-  {
-    cv::VideoWriter w(video.string(), cv::CAP_FFMPEG, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 30, {480, 270});
-    for (const auto& f : clip.frames) w.write(f);
-  }
+  const fs::path video = write_video(dir.path() / "walk.avi", clip.frames);
   SilhouetteJobOptions o;
   o.video = video;
   o.output_take = dir.path() / "take";
@@ -165,11 +168,7 @@ TEST(SilhouetteJob, WritesATakeWithOneMaskPerFrameAndAContactSheet) {
 TEST(SilhouetteJob, CancellingLeavesNoTakeBehind) {
   kagemusha::testing::TempDir dir("cancel");
   const WalkClip clip = walking_clip({320, 180}, 12);
-  const fs::path video = dir.path() / "walk.avi";
-  {
-    cv::VideoWriter w(video.string(), cv::CAP_FFMPEG, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 30, {320, 180});
-    for (const auto& f : clip.frames) w.write(f);
-  }
+  const fs::path video = write_video(dir.path() / "walk.avi", clip.frames);
   SilhouetteJobOptions o;
   o.video = video;
   o.output_take = dir.path() / "take";
@@ -183,11 +182,7 @@ TEST(SilhouetteJob, CancellingLeavesNoTakeBehind) {
 TEST(SilhouetteJob, SaysSoWhenThereIsNobody) {
   kagemusha::testing::TempDir dir("empty_scene");
   const cv::Mat plate = textured_background({320, 180});
-  const fs::path video = dir.path() / "empty.avi";
-  {
-    cv::VideoWriter w(video.string(), cv::CAP_FFMPEG, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 30, {320, 180});
-    for (int i = 0; i < 12; ++i) w.write(plate);
-  }
+  const fs::path video = write_video(dir.path() / "empty.avi", std::vector<cv::Mat>(12, plate));
   SilhouetteJobOptions o;
   o.video = video;
   o.output_take = dir.path() / "take";

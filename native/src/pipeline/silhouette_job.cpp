@@ -106,23 +106,29 @@ bool is_image_file(const fs::path& p) {
   return e == ".png" || e == ".jpg" || e == ".jpeg" || e == ".tif" || e == ".tiff" || e == ".bmp" || e == ".exr";
 }
 
-// Frames spread evenly over `range`, decoded in one sequential pass (seeking
-// in long-GOP video costs more than decoding through).
-std::vector<cv::Mat> sample_frames(VideoSource& video, FrameRange range, int wanted) {
-  std::vector<int> picks = contact_sheet_picks(range.size(), std::max(1, wanted));
-  std::vector<cv::Mat> samples;
+// Call `use(k, frame)` for the k-th of `picks` (offsets into `range`, in
+// order), decoding in one sequential pass: seeking in long-GOP video costs more
+// than decoding through, and frames in between are only grabbed, not converted.
+void for_each_pick(VideoSource& video, FrameRange range, const std::vector<int>& picks,
+                   const std::function<void(size_t, const cv::Mat&)>& use) {
   video.seek(range.begin);
   size_t next = 0;
   cv::Mat frame;
   for (int i = 0; i < range.size() && next < picks.size(); ++i) {
     if (i != picks[next]) {
-      if (!video.skip()) break;  // decode without the colour conversion
+      if (!video.skip()) break;
       continue;
     }
     if (!video.read(frame)) break;
-    samples.push_back(frame.clone());
-    ++next;
+    use(next++, frame);
   }
+}
+
+// Frames spread evenly over `range`, full size.
+std::vector<cv::Mat> sample_frames(VideoSource& video, FrameRange range, int wanted) {
+  std::vector<cv::Mat> samples;
+  for_each_pick(video, range, contact_sheet_picks(range.size(), std::max(1, wanted)),
+                [&](size_t, const cv::Mat& frame) { samples.push_back(frame.clone()); });
   return samples;
 }
 
@@ -157,24 +163,16 @@ BackgroundSamples sample_background(VideoSource& video, FrameRange range, int wa
   const std::vector<int> picks = contact_sheet_picks(range.size(), std::max(1, wanted));
   const std::vector<int> full_picks = contact_sheet_picks(static_cast<int>(picks.size()), full_wanted);
   BackgroundSamples samples;
-  video.seek(range.begin);
-  size_t next = 0, next_full = 0;
-  cv::Mat frame;
-  for (int i = 0; i < range.size() && next < picks.size(); ++i) {
-    if (i != picks[next]) {
-      if (!video.skip()) break;  // decode without the colour conversion
-      continue;
-    }
-    if (!video.read(frame)) break;
+  size_t next_full = 0;
+  for_each_pick(video, range, picks, [&](size_t k, const cv::Mat& frame) {
     cv::Mat small;
     cv::resize(frame, small, work, 0, 0, cv::INTER_AREA);
     samples.working.push_back(small);
-    if (next_full < full_picks.size() && full_picks[next_full] == static_cast<int>(next)) {
+    if (next_full < full_picks.size() && full_picks[next_full] == static_cast<int>(k)) {
       samples.full.push_back(frame.clone());
       ++next_full;
     }
-    ++next;
-  }
+  });
   return samples;
 }
 
