@@ -371,6 +371,17 @@ std::vector<KeyFrame> segment_key_frames(VideoSource& video, FrameRange range, c
   return segmented;
 }
 
+cv::Mat body_hull(const cv::Mat& mask) {
+  std::vector<cv::Point> points;
+  cv::findNonZero(mask, points);
+  cv::Mat hull_mask = cv::Mat::zeros(mask.size(), CV_8U);
+  if (points.size() < 3) return hull_mask;
+  std::vector<cv::Point> hull;
+  cv::convexHull(points, hull);
+  cv::fillConvexPoly(hull_mask, hull, cv::Scalar(255));
+  return hull_mask;
+}
+
 FrameQuality quality_of(const SilhouetteResult& r) {
   FrameQuality q;
   q.person_found = r.found;
@@ -585,19 +596,11 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
           if (joined.found) r.mask = joined.mask;
         }
         if (!never_seen_background.empty() && r.found) {
-          // Pixels no key frame ever showed as background were covered by the
-          // person the whole time: they belong to the person where they touch it.
-          cv::Mat near;
-          cv::dilate(r.mask, near, cv::getStructuringElement(cv::MORPH_ELLIPSE, {11, 11}));
-          cv::Mat labels;
-          const int n = cv::connectedComponents(never_seen_background, labels, 8, CV_32S);
-          std::vector<bool> touches(static_cast<size_t>(n), false);
-          for (int y = 0; y < labels.rows; ++y)
-            for (int x = 0; x < labels.cols; ++x)
-              if (near.at<uchar>(y, x) && labels.at<int>(y, x) > 0) touches[static_cast<size_t>(labels.at<int>(y, x))] = true;
-          for (int y = 0; y < labels.rows; ++y)
-            for (int x = 0; x < labels.cols; ++x)
-              if (touches[static_cast<size_t>(labels.at<int>(y, x))] && labels.at<int>(y, x) > 0) r.mask.at<uchar>(y, x) = 255;
+          // Pixels no key frame ever showed as background were covered the
+          // whole time: by the person's trunk, or by a prop the segmenter also
+          // calls salient. Only what lies inside the outline of the body found
+          // in this frame (its convex hull) is taken as the person.
+          r.mask |= never_seen_background & body_hull(r.mask);
           fill_holes(r.mask);
           r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
         }
