@@ -139,7 +139,7 @@ SilhouetteJobOptions silhouette_options(const fs::path& video, const fs::path& o
                                         const std::string& clean_plate, const std::string& mattes,
                                         const std::string& calibration, const std::string& camera,
                                         const std::string& mode, int work_long_side, bool refine_boundary,
-                                        const std::string& segmenter_model, int key_frames) {
+                                        const std::string& segmenter_model, int key_frames, double min_difference) {
   SilhouetteJobOptions o;
   o.video = video;
   o.output_take = output;
@@ -151,6 +151,7 @@ SilhouetteJobOptions silhouette_options(const fs::path& video, const fs::path& o
   o.params.refine_boundary = refine_boundary;
   o.segmenter_model = segmenter_model;
   o.key_frames = key_frames;
+  if (min_difference > 0) o.params.foreground.min_difference = static_cast<float>(min_difference);
   if (!calibration.empty()) {
     const auto cameras = read_calibration(calibration);
     if (camera.empty() && cameras.size() > 1)
@@ -166,10 +167,10 @@ void bind_silhouettes(py::module_& m) {
       [](const fs::path& video, const fs::path& output, const std::string& frames, const std::string& clean_plate,
          const std::string& mattes, const std::string& calibration, const std::string& camera, const std::string& mode,
          int work_long_side, bool refine_boundary, const std::string& segmenter_model, int key_frames,
-         std::function<bool(double, const std::string&)> progress) {
+         double min_difference, std::function<bool(double, const std::string&)> progress) {
         const SilhouetteJobOptions o = silhouette_options(video, output, frames, clean_plate, mattes, calibration,
                                                           camera, mode, work_long_side, refine_boundary,
-                                                          segmenter_model, key_frames);
+                                                          segmenter_model, key_frames, min_difference);
         ProgressCallback callback;
         if (progress) {
           callback = [&progress](double f, const std::string& msg) {
@@ -188,7 +189,7 @@ void bind_silhouettes(py::module_& m) {
       py::arg("video"), py::arg("output"), py::arg("frames") = "", py::arg("clean_plate") = "",
       py::arg("mattes") = "", py::arg("calibration") = "", py::arg("camera") = "", py::arg("mode") = "auto",
       py::arg("work_long_side") = 480, py::arg("refine_boundary") = true, py::arg("segmenter_model") = "",
-      py::arg("key_frames") = 12, py::arg("progress") = nullptr,
+      py::arg("key_frames") = 12, py::arg("min_difference") = 0.0, py::arg("progress") = nullptr,
       "Masks of the person in every frame, written as a new take folder. Returns a report dict.");
   m.def(
       "segmenter_model",

@@ -47,7 +47,7 @@ cv::Mat draw_person(cv::Mat& frame, int cx, bool shadow) {
     cv::Mat shade = cv::Mat::zeros(frame.size(), CV_8U);
     cv::ellipse(shade, {cx + h / 6, h - h / 10}, {h / 5, h / 30}, 0, 0, 360, 255, -1);
     cv::Mat darker;
-    frame.convertTo(darker, -1, 0.6, 0);
+    frame.convertTo(darker, -1, 0.65, 0);  // a soft indoor shadow
     darker.copyTo(frame, shade & ~mask);
   }
   frame.setTo(cv::Scalar(40, 60, 200), mask);  // red top and trousers

@@ -74,15 +74,13 @@ PersonSelection select_person(const cv::Mat& mask, const std::optional<cv::Rect>
   });
   if (best == components.end()) return result;
 
-  // Pieces are attached by their distance to the main body, measured against
-  // the body's size (last frame's box where that is larger, so a body split
-  // in two by a background-coloured belt stays one person). The distance is
-  // to the main piece only: a box that already holds a stray blob would keep
-  // it forever.
-  cv::Rect reach = best->box;
-  double body_size = std::max(best->box.height, best->box.width);
-  if (previous_box && !previous_box->empty() && (best->box & *previous_box).area() > 0)
-    body_size = std::max<double>(body_size, std::max(previous_box->height, previous_box->width));
+  // Pieces are attached by their distance to the main piece, relative to the
+  // main piece's own size. Neither the reach nor the size grows with what is
+  // attached, nor with last frame's box (which holds last frame's
+  // attachments): otherwise a stray blob would widen the reach frame after
+  // frame until a bystander is swallowed.
+  const cv::Rect reach = best->box;
+  const double body_size = std::max(best->box.height, best->box.width);
   std::vector<bool> kept(components.size(), false);
   kept[static_cast<size_t>(best - components.begin())] = true;
   cv::Rect box = best->box;

@@ -12,9 +12,9 @@ namespace kagemusha {
 struct ForegroundParams {
   float threshold_sigmas = 4.0f;    // colour distance, in noise sigmas, that counts as foreground
   float min_difference = 16.0f;     // ... and never less than this many grey levels
-  float shadow_min_ratio = 0.45f;   // darkest brightness ratio still taken for a shadow
-  float highlight_max_ratio = 1.3f; // brightest ratio still taken for a highlight
-  float chroma_tolerance = 10.0f;   // grey levels of colour change a shadow/highlight may have
+  float shadow_min_ratio = 0.55f;  // darkest brightness ratio still taken for a shadow
+  float highlight_max_ratio = 1.15f; // brightest ratio still taken for a highlight
+  float chroma_tolerance = 5.0f;    // grey levels of colour change a shadow/highlight may have
   float min_chroma_brightness = 30.0f;  // below this the background has no usable chromaticity
 };
 
