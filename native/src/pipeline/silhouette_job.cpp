@@ -359,6 +359,7 @@ std::vector<KeyFrame> segment_key_frames(VideoSource& video, FrameRange range, c
     RegionParams region = params.region;
     region.open_radius = 2;
     region.close_radius = 4;
+    region.attach_distance = 0.05;  // the crop is wide: keep bystanders and furniture out
     PersonSelection chosen = select_person(clean_mask(person, region), reach, region);
     report(progress, base + span * static_cast<double>(k + 1) / keys.size(),
            "learning the background behind the person, key frame " + std::to_string(k + 1) + "/" +
@@ -369,6 +370,26 @@ std::vector<KeyFrame> segment_key_frames(VideoSource& video, FrameRange range, c
     segmented.push_back(std::move(keys[k]));
   }
   return segmented;
+}
+
+cv::Mat pieces_touching(const cv::Mat& pieces, const cv::Mat& anchor) {
+  cv::Mat labels;
+  const int n = cv::connectedComponents(pieces, labels, 8, CV_32S);
+  std::vector<uchar> keep(static_cast<size_t>(n), 0);
+  for (int y = 0; y < labels.rows; ++y) {
+    const int* l = labels.ptr<int>(y);
+    const uchar* a = anchor.ptr<uchar>(y);
+    for (int x = 0; x < labels.cols; ++x)
+      if (l[x] > 0 && a[x]) keep[static_cast<size_t>(l[x])] = 1;
+  }
+  cv::Mat out = cv::Mat::zeros(pieces.size(), CV_8U);
+  for (int y = 0; y < labels.rows; ++y) {
+    const int* l = labels.ptr<int>(y);
+    uchar* o = out.ptr<uchar>(y);
+    for (int x = 0; x < labels.cols; ++x)
+      if (keep[static_cast<size_t>(l[x])] && l[x] > 0) o[x] = 255;
+  }
+  return out;
 }
 
 cv::Mat body_hull(const cv::Mat& mask) {
@@ -590,10 +611,12 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
         r = extractor->process(frame);
         process_s += seconds_since(tp);
         if (const auto key = segmented.find(i); key != segmented.end() && r.found) {
-          // On a key frame the segmenter's own answer is known too: the union
-          // recovers body parts the completed background still holds.
-          PersonSelection joined = select_person(key->second | r.mask, cv::boundingRect(r.mask), RegionParams{});
-          if (joined.found) r.mask = joined.mask;
+          // On a key frame the segmenter's own answer is known too: its pieces
+          // that overlap the subtraction result recover body parts the
+          // completed background still holds; pieces elsewhere (a bystander,
+          // a table) stay out.
+          r.mask |= pieces_touching(key->second, r.mask);
+          fill_holes(r.mask);
         }
         if (!never_seen_background.empty() && r.found) {
           // Pixels no key frame ever showed as background were covered the
