@@ -12,7 +12,7 @@ struct RegionParams {
   int open_radius = 1;               // removes speckle noise (pixels at working resolution)
   int close_radius = 3;              // bridges small gaps inside the body
   double min_person_fraction = 0.004;// smallest person, as a fraction of the frame area
-  double attach_distance = 0.25;     // parts within this fraction of the main piece's size are kept
+  double attach_distance = 0.18;     // parts within this fraction of the main piece's size are kept
   double attach_min_area = 0.02;     // ... if at least this fraction of the person's area
   double second_person_ratio = 0.35; // another component this large (vs the person) is a second person
 };
