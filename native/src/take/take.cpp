@@ -2,6 +2,7 @@
 
 #include <ctime>
 
+#include "kagemusha/acquire/calibration_io.h"
 #include "kagemusha/util/errors.h"
 #include "kagemusha/util/json_fields.h"
 #include "kagemusha/version.h"
@@ -11,31 +12,17 @@ using nlohmann::json;
 namespace kagemusha {
 namespace {
 
-json camera_to_json(const CameraModel& c) {
-  return {{"name", c.name},           {"image_size", {c.width, c.height}}, {"K", to_json(c.K)},
-          {"dist", to_json(c.dist)},  {"R", to_json(c.R)},                {"t", to_json(c.t)},
-          {"source", c.source}};
+json take_camera_to_json(const CameraModel& c) {
+  json out = camera_to_json(c);
+  out["source"] = c.source;
+  return out;
 }
 
-CameraModel camera_from_json(const JsonReader& node) {
-  CameraModel c;
-  c.name = node.at("name").string();
-  const JsonReader size = node.at("image_size");
-  if (size.array_size() != 2) size.fail("expected [width, height]");
-  c.width = size.at(size_t{0}).integer();
-  c.height = size.at(size_t{1}).integer();
-  c.K = node.at("K").matrix<3, 3>();
-  c.dist = node.at("dist").matrix<5, 1>();
-  c.R = node.at("R").matrix<3, 3>();
-  c.t = node.at("t").matrix<3, 1>();
+CameraModel take_camera_from_json(const JsonReader& node) {
+  CameraModel c = camera_from_json(node, DistortionCoefficients::kExactlyFive);
   c.source = node.at("source").string();
   if (c.source != "calibration" && c.source != "default_guess")
     node.at("source").fail("must be \"calibration\" or \"default_guess\"");
-  try {
-    c.validate();
-  } catch (const InputError& e) {
-    node.fail(e.what());
-  }
   return c;
 }
 
@@ -155,7 +142,7 @@ json take_to_json(const Take& take) {
           {"source", source_to_json(take.source)},
           {"frame_range", {{"begin", take.frame_range.begin}, {"end", take.frame_range.end}}},
           {"fps", take.fps},
-          {"camera", camera_to_json(take.camera)},
+          {"camera", take_camera_to_json(take.camera)},
           {"body_model", take.body_model ? *take.body_model : json(nullptr)},
           {"frames", frames},
           {"stages", stages},
@@ -184,7 +171,7 @@ Take take_from_json(const json& manifest, const std::string& origin) {
     root.at("frame_range").fail("must satisfy 0 <= begin < end <= source.frame_count");
   take.fps = root.at("fps").number();
   if (take.fps <= 0) root.at("fps").fail("must be positive");
-  take.camera = camera_from_json(root.at("camera"));
+  take.camera = take_camera_from_json(root.at("camera"));
   const JsonReader body = root.at("body_model");
   if (!body.raw().is_null()) {
     if (!body.raw().is_object()) body.fail("expected an object or null");

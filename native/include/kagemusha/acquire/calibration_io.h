@@ -5,7 +5,10 @@
 #include <string>
 #include <vector>
 
+#include <nlohmann/json.hpp>
+
 #include "kagemusha/acquire/camera.h"
+#include "kagemusha/util/json_fields.h"
 
 namespace kagemusha {
 
@@ -19,5 +22,12 @@ CameraModel select_camera(const std::vector<CameraModel>& cameras, const std::st
                           const std::string& origin);
 
 std::string calibration_to_json(const std::vector<CameraModel>& cameras);
+
+// One camera object {name, image_size, K, dist, R, t}, as in calibration files
+// and the take manifest (which adds "source"). Calibration files carry 4, 5 or
+// 8 distortion coefficients; the take always stores exactly 5.
+enum class DistortionCoefficients { kOpenCvFile, kExactlyFive };
+CameraModel camera_from_json(const JsonReader& node, DistortionCoefficients coefficients);
+nlohmann::json camera_to_json(const CameraModel& camera);
 
 }  // namespace kagemusha
