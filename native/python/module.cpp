@@ -68,6 +68,12 @@ void bind_errors(py::module_& m) {
   });
 }
 
+// Decoding takes milliseconds; let other Python threads (Blender's UI) run meanwhile.
+bool read_without_gil(VideoSource& video, cv::Mat& frame) {
+  py::gil_scoped_release release;
+  return video.read(frame);
+}
+
 void bind_video(py::module_& m) {
   py::class_<VideoSource>(m, "VideoReader", "Streaming video decoder (one frame in memory at a time).")
       .def(py::init<const fs::path&>(), py::arg("path"))
@@ -78,24 +84,14 @@ void bind_video(py::module_& m) {
           "read",
           [](VideoSource& v) -> py::object {
             cv::Mat frame;
-            bool ok;
-            {
-              py::gil_scoped_release release;
-              ok = v.read(frame);
-            }
-            if (!ok) return py::none();
+            if (!read_without_gil(v, frame)) return py::none();
             return mat_to_array(frame);
           },
           "Next frame as an HxWx3 BGR uint8 array, or None at the end.")
       .def("__iter__", [](py::object self) { return self; })
       .def("__next__", [](VideoSource& v) {
         cv::Mat frame;
-        bool ok;
-        {
-          py::gil_scoped_release release;
-          ok = v.read(frame);
-        }
-        if (!ok) throw py::stop_iteration();
+        if (!read_without_gil(v, frame)) throw py::stop_iteration();
         return mat_to_array(frame);
       });
 }

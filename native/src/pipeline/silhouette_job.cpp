@@ -95,9 +95,17 @@ class FrameProducer {
   std::exception_ptr error_;
 };
 
-bool report(const ProgressCallback& progress, double fraction, const std::string& message) {
+void report(const ProgressCallback& progress, double fraction, const std::string& message) {
   if (progress && !progress(std::clamp(fraction, 0.0, 1.0), message)) throw Cancelled();
-  return true;
+}
+
+// Settings for locating the person quickly on single frames (mode decision,
+// key frames): no boundary refinement, no background adaptation between them.
+SilhouetteParams probe_params(const SilhouetteParams& params) {
+  SilhouetteParams probe = params;
+  probe.refine_boundary = false;
+  probe.adapt_rate = 0;
+  return probe;
 }
 
 bool is_image_file(const fs::path& p) {
@@ -197,10 +205,7 @@ struct ModeDecision {
 // (lunging, dancing in place) needs colour propagation instead.
 ModeDecision decide_mode(const std::vector<cv::Mat>& samples, const BackgroundModel& background,
                          const BackgroundModel& working, const SilhouetteParams& params) {
-  SilhouetteParams probe_params = params;
-  probe_params.refine_boundary = false;
-  probe_params.adapt_rate = 0;
-  SilhouetteExtractor probe(background, working, probe_params);
+  SilhouetteExtractor probe(background, working, probe_params(params));
   std::vector<cv::Rect> boxes;
   for (const auto& f : samples) {
     probe.reset_track();
@@ -222,11 +227,6 @@ ModeDecision decide_mode(const std::vector<cv::Mat>& samples, const BackgroundMo
                              " body widths, so the median background holds part of them"};
   return {"fast", "the person travels " + std::to_string(travel).substr(0, 4) + " body widths"};
 }
-
-struct FrameOutcome {
-  SilhouetteResult result;
-  cv::Mat small_mask;
-};
 
 // Colour propagation as two passes. Pass 1 follows the person with GrabCut;
 // its masks say, for every sampled frame, which pixels certainly show the
@@ -324,10 +324,7 @@ struct KeyFrame {
 std::vector<KeyFrame> segment_key_frames(VideoSource& video, FrameRange range, const BackgroundModel& median,
                                          const SilhouetteParams& params, Segmenter& segmenter, int count,
                                          const ProgressCallback& progress, double base, double span) {
-  SilhouetteParams probe_params = params;
-  probe_params.refine_boundary = false;
-  probe_params.adapt_rate = 0;
-  SilhouetteExtractor probe(median, probe_params);
+  SilhouetteExtractor probe(median, probe_params(params));
   const std::vector<int> picks = contact_sheet_picks(range.size(), count);
 
   // Where the person is, roughly: the fast path on a median that holds part
@@ -335,21 +332,15 @@ std::vector<KeyFrame> segment_key_frames(VideoSource& video, FrameRange range, c
   // key frames, which spans the whole body of someone who stays on one spot.
   std::vector<KeyFrame> keys;
   cv::Rect reach;
-  video.seek(range.begin);
-  cv::Mat frame;
-  size_t next = 0;
-  for (int i = 0; i < range.size() && next < picks.size(); ++i) {
-    if (!video.read(frame)) break;
-    if (i != picks[next]) continue;
-    ++next;
+  for_each_pick(video, range, picks, [&](size_t k, const cv::Mat& frame) {
     probe.reset_track();
     const SilhouetteResult located = probe.process(frame);
     if (located.found) reach = reach.empty() ? located.box : (reach | located.box);
-    keys.push_back({i, frame.clone(), cv::Mat()});
-  }
+    keys.push_back({picks[k], frame.clone(), cv::Mat()});
+  });
   if (reach.empty()) return {};
 
-  const cv::Rect crop = square_around(reach, frame.size(), 1.15);
+  const cv::Rect crop = square_around(reach, keys.front().frame.size(), 1.15);
   std::vector<KeyFrame> segmented;
   for (size_t k = 0; k < keys.size(); ++k) {
     const cv::Mat probability = segmenter.probability(keys[k].frame, crop);
@@ -610,6 +601,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
         auto tp = Clock::now();
         r = extractor->process(frame);
         process_s += seconds_since(tp);
+        bool grown = false;
         if (const auto key = segmented.find(i); key != segmented.end() && r.found) {
           // On a key frame the segmenter's own answer is known too: its pieces
           // that overlap the subtraction result recover body parts the
@@ -617,6 +609,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
           // a table) stay out.
           r.mask |= pieces_touching(key->second, r.mask);
           fill_holes(r.mask);
+          grown = true;
         }
         if (!never_seen_background.empty() && r.found) {
           // Pixels no key frame ever showed as background were covered the
@@ -625,7 +618,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
           // in this frame (its convex hull) is taken as the person.
           r.mask |= never_seen_background & body_hull(r.mask);
           fill_holes(r.mask);
-          r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
+          grown = true;
         }
         if (!pass_one_masks.empty()) {
           // Where no sample ever showed the background, trust the first pass.
@@ -635,10 +628,11 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
             cv::resize(fill, up, frame_size, 0, 0, cv::INTER_LINEAR);
             r.mask |= up >= 128;
             fill_holes(r.mask);
-            r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
-            r.found = r.found || r.area_fraction > 0;
+            r.found = true;
+            grown = true;
           }
         }
+        if (grown) r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
       }
       const int index = range.begin + i;
       TakeFrame tf;
