@@ -170,14 +170,19 @@ def test_unloadable_module_is_reported_not_raised(addon_copy, tmp_path):
 # --- package hygiene ---------------------------------------------------------
 
 
+def run_isolated(code, repo_root):
+    """Run `code` in a fresh interpreter that sees only the add-on folder."""
+    return subprocess.run(
+        [sys.executable, "-I", "-c", code, str(repo_root / "addon")], capture_output=True, text=True
+    )
+
+
 def test_import_kagemusha_does_not_import_bpy(repo_root):
     code = (
         "import sys; sys.path.insert(0, sys.argv[1]); import kagemusha, kagemusha.core.native_loader; "
         "assert 'bpy' not in sys.modules, 'bpy imported'; print(kagemusha.bl_info['name'])"
     )
-    result = subprocess.run(
-        [sys.executable, "-I", "-c", code, str(repo_root / "addon")], capture_output=True, text=True
-    )
+    result = run_isolated(code, repo_root)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "Kagemusha"
 
@@ -190,9 +195,7 @@ def test_register_refuses_blender_older_than_3_4(repo_root):
         "version_string='3.3.1')); import kagemusha\n"
         "try:\n    kagemusha.register()\nexcept RuntimeError as error:\n    print(error)"
     )
-    result = subprocess.run(
-        [sys.executable, "-I", "-c", code, str(repo_root / "addon")], capture_output=True, text=True
-    )
+    result = run_isolated(code, repo_root)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "Kagemusha needs Blender 3.4.0 or newer; this is Blender 3.3.1."
 

@@ -25,6 +25,13 @@ inline std::filesystem::path shared_data() {
     }                                                                                        \
   } while (0)
 
+// How many files and folders `dir` holds (to check nothing was left behind).
+inline int entries_in(const std::filesystem::path& dir) {
+  int n = 0;
+  for ([[maybe_unused]] const auto& e : std::filesystem::directory_iterator(dir)) ++n;
+  return n;
+}
+
 // A fresh empty folder under the system temp dir, removed by the destructor.
 class TempDir {
  public:

@@ -64,6 +64,13 @@ fs::path write_video(const fs::path& path, const std::vector<cv::Mat>& frames) {
   return path;
 }
 
+SilhouetteJobOptions job_options(const fs::path& video, const fs::path& take) {
+  SilhouetteJobOptions o;
+  o.video = video;
+  o.output_take = take;
+  return o;
+}
+
 double iou(const cv::Mat& a, const cv::Mat& b) {
   const double inter = cv::countNonZero(a & b), uni = cv::countNonZero(a | b);
   return uni > 0 ? inter / uni : 1.0;
@@ -141,9 +148,7 @@ TEST(SilhouetteJob, WritesATakeWithOneMaskPerFrameAndAContactSheet) {
   kagemusha::testing::TempDir dir("job");
   const WalkClip clip = walking_clip({480, 270}, 30);
   const fs::path video = write_video(dir.path() / "walk.avi", clip.frames);
-  SilhouetteJobOptions o;
-  o.video = video;
-  o.output_take = dir.path() / "take";
+  SilhouetteJobOptions o = job_options(video, dir.path() / "take");
   o.frames = "5:25";
   std::vector<double> fractions;
   const SilhouetteJobReport r = run_silhouette_job(o, [&](double f, const std::string&) {
@@ -169,23 +174,17 @@ TEST(SilhouetteJob, CancellingLeavesNoTakeBehind) {
   kagemusha::testing::TempDir dir("cancel");
   const WalkClip clip = walking_clip({320, 180}, 12);
   const fs::path video = write_video(dir.path() / "walk.avi", clip.frames);
-  SilhouetteJobOptions o;
-  o.video = video;
-  o.output_take = dir.path() / "take";
+  SilhouetteJobOptions o = job_options(video, dir.path() / "take");
   EXPECT_THROW(run_silhouette_job(o, [](double f, const std::string&) { return f < 0.5; }), Cancelled);
   EXPECT_FALSE(fs::exists(o.output_take));
-  int entries = 0;
-  for ([[maybe_unused]] const auto& e : fs::directory_iterator(dir.path())) ++entries;
-  EXPECT_EQ(entries, 1);  // only the video
+  EXPECT_EQ(kagemusha::testing::entries_in(dir.path()), 1);  // only the video
 }
 
 TEST(SilhouetteJob, SaysSoWhenThereIsNobody) {
   kagemusha::testing::TempDir dir("empty_scene");
   const cv::Mat plate = textured_background({320, 180});
   const fs::path video = write_video(dir.path() / "empty.avi", std::vector<cv::Mat>(12, plate));
-  SilhouetteJobOptions o;
-  o.video = video;
-  o.output_take = dir.path() / "take";
+  SilhouetteJobOptions o = job_options(video, dir.path() / "take");
   o.mode = "fast";
   try {
     run_silhouette_job(o, nullptr);

@@ -118,9 +118,7 @@ TEST(Take, AnInterruptedWriteLeavesThePreviousTakeIntact) {
                std::runtime_error);
   EXPECT_EQ(read_take(dir.path() / "take").frames.size(), 3u);
   // No staging folders are left behind.
-  int entries = 0;
-  for ([[maybe_unused]] const auto& e : fs::directory_iterator(dir.path())) ++entries;
-  EXPECT_EQ(entries, 1);
+  EXPECT_EQ(kagemusha::testing::entries_in(dir.path()), 1);
   write_take(dir.path() / "take", second, [&](const fs::path& s) { write_masks(second, s); });
   EXPECT_EQ(read_take(dir.path() / "take").frames.size(), 5u);
 }
@@ -130,7 +128,5 @@ TEST(AtomicFile, ReplacesContentsWithoutTemporaries) {
   write_file_atomic(dir.path() / "a.txt", "one");
   write_file_atomic(dir.path() / "a.txt", "two");
   EXPECT_EQ(read_file(dir.path() / "a.txt"), "two");
-  int entries = 0;
-  for ([[maybe_unused]] const auto& e : fs::directory_iterator(dir.path())) ++entries;
-  EXPECT_EQ(entries, 1);
+  EXPECT_EQ(kagemusha::testing::entries_in(dir.path()), 1);
 }
