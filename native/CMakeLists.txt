@@ -25,7 +25,14 @@ add_library(kagemusha_core STATIC
   src/silhouette/segmenter.cpp
   src/take/take.cpp
   src/take/take_io.cpp
+  src/take/pose_json.cpp
   src/pipeline/silhouette_job.cpp
+  src/model/body_model.cpp
+  src/model/rasterizer.cpp
+  src/initialise/silhouette_database.cpp
+  src/initialise/centre_lines.cpp
+  src/initialise/part_ekf.cpp
+  src/initialise/initial_pose.cpp
 )
 target_include_directories(kagemusha_core PUBLIC
   ${CMAKE_CURRENT_SOURCE_DIR}/include

@@ -7,6 +7,7 @@
 #include <pybind11/stl.h>
 #include <pybind11/stl/filesystem.h>
 
+#include "bindings.h"
 #include "conversions.h"
 #include "kagemusha/acquire/calibration_io.h"
 #include "kagemusha/acquire/camera.h"
@@ -212,7 +213,7 @@ void bind_take(py::module_& m) {
 }  // namespace
 
 PYBIND11_MODULE(kagemusha_native, m) {
-  m.doc() = "kagemusha native core: video, cameras, silhouettes, takes.";
+  m.doc() = "kagemusha native core: video, cameras, silhouettes, takes, initial pose.";
   m.attr("__version__") = kVersion;
   m.attr("take_format_version") = kTakeFormatVersion;
   m.def("build_info", [] {
@@ -231,4 +232,5 @@ PYBIND11_MODULE(kagemusha_native, m) {
   bind_camera(m);
   bind_silhouettes(m);
   bind_take(m);
+  bind_initialise(m);
 }

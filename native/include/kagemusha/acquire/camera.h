@@ -33,6 +33,12 @@ struct CameraModel {
   // Project a world point to pixel coordinates (pixel centres at integers).
   // Points behind the camera give NaN.
   Eigen::Vector2d project(const Eigen::Vector3d& X_world) const;
+  // Project a point given in camera coordinates, with distortion; when
+  // `jacobian` is given it receives d(pixel)/d(x_cam), analytic.
+  Eigen::Vector2d project_camera_point(const Eigen::Vector3d& x_cam,
+                                       Eigen::Matrix<double, 2, 3>* jacobian = nullptr) const;
+  // Unit ray (camera coordinates) through a distorted pixel.
+  Eigen::Vector3d pixel_ray(const Eigen::Vector2d& pixel) const;
 
   // The camera with its image scaled by `factor` (for working at low resolution).
   CameraModel scaled(double factor) const;

@@ -1,0 +1,76 @@
+#pragma once
+// Claim 1's initial pose for one frame: the person's silhouette is matched
+// against the silhouette database, the best entries are placed in the real
+// camera, their parts give centre lines, and one extended Kalman filter per
+// part (torso, then head/upper arms/thighs, then forearms/shins, then
+// hands/feet) refines the matched pose into one articulated pose.
+#include <array>
+#include <vector>
+
+#include <opencv2/core.hpp>
+
+#include "kagemusha/acquire/camera.h"
+#include "kagemusha/initialise/centre_lines.h"
+#include "kagemusha/initialise/part_ekf.h"
+#include "kagemusha/initialise/silhouette_database.h"
+#include "kagemusha/model/body_model.h"
+
+namespace kagemusha {
+
+struct InitialPoseSettings {
+  int candidates = 8;          // database matches placed and used for centre lines
+  // The frame is processed scaled so the person's box is about this many
+  // pixels long (never enlarged; 0: as is).
+  int work_person_size = 256;
+  bool run_ekf = true;
+  double pixel_sigma = 2.5;    // centre-line noise, working-resolution pixels
+  double rotation_sigma_torso = 0.25, rotation_sigma_limb = 0.45;  // radians
+  double translation_sigma_torso = 0.06;  // metres across the view (depth: 4x)
+  double translation_sigma_limb = 0.01;   // a limb stays on its parent's joint
+};
+
+struct PartEstimate {
+  bool observed = false;        // a centre line passed the gate and updated the part
+  double confidence = 0.0;      // centre-line confidence when observed, else 0
+  double mahalanobis = -1.0;    // k of the chosen line (-1: none)
+  int candidate_lines = 0;      // lines that passed the overlap test
+  CentreLine line;              // the chosen line, full-resolution pixels
+};
+
+// A pose in the camera's frame (x_cam = R X + t of `camera`).
+struct InitialPose {
+  std::vector<DatabaseMatch> matches;
+  int entry = -1;
+  int family = -1;
+  BodyPose matched;             // the best match placed in the camera
+  BodyPose refined;             // after the per-part EKF (== matched without it)
+  std::array<PartEstimate, kPartCount> parts{};
+  double match_distance = 0.0;  // normalised pixels
+  double iou_matched = 0.0;     // model silhouette vs the mask, at working size
+  double iou_refined = 0.0;
+  double confidence = 0.0;      // 0..1, used to choose frames fit for processing
+  double seconds_match = 0.0, seconds_ekf = 0.0;
+};
+
+// Throws InputError when the mask is empty or the camera does not fit it.
+InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera, const BodyShape& shape,
+                                  const SilhouetteDatabase& database, const InitialPoseSettings& settings = {});
+
+// Place a database entry in a real camera from the query's normalisation:
+// the pelvis on its ray, depth from the silhouette's size, then a few
+// render-and-compare steps on the silhouette's box.
+BodyPose place_entry(const DatabaseEntry& entry, const NormalisedSilhouette& query, const cv::Mat& mask,
+                     const CameraModel& camera, const BodyShape& shape, const SilhouetteDatabase& database);
+
+// Turn part p (within its joint's limits, keeping its twist) so its bone
+// points along `direction` (camera/reference frame).
+BodyPose aim_part(const BodyShape& shape, const BodyPose& pose, Part p, const Eigen::Vector3d& direction);
+
+// Express a camera-frame pose in the world frame of `camera` (x_cam = R X + t).
+BodyPose pose_camera_to_world(const BodyPose& pose, const CameraModel& camera);
+BodyPose pose_world_to_camera(const BodyPose& pose, const CameraModel& camera);
+
+// The camera's frame as its own world (R = I, t = 0).
+CameraModel camera_frame_of(const CameraModel& camera);
+
+}  // namespace kagemusha

@@ -1,0 +1,40 @@
+#pragma once
+// A small, fast silhouette rasteriser for the body model: every part's solid
+// is convex, so its image is the convex hull of its projected surface samples;
+// parts are painted far to near so each pixel carries the nearest part's
+// label. Used to build the silhouette database (thousands of renders) and to
+// lay the matched pose's part regions over a frame.
+#include <array>
+
+#include <opencv2/core.hpp>
+
+#include "kagemusha/acquire/camera.h"
+#include "kagemusha/model/body_model.h"
+
+namespace kagemusha {
+
+inline constexpr uint8_t kNoPart = 255;
+
+struct ProjectedPart {
+  bool in_view = false;            // every sample in front of the camera
+  Eigen::Vector2d joint_px{0, 0};  // bone start and end in the image
+  Eigen::Vector2d end_px{0, 0};
+  double depth = 0.0;              // mean camera depth of the bone, metres
+  double area_px = 0.0;            // area of the part's whole hull
+  double visible_px = 0.0;         // pixels where it is the nearest part
+};
+
+struct ModelImage {
+  cv::Mat labels;  // CV_8U, part index or kNoPart
+  std::array<ProjectedPart, kPartCount> parts{};
+  cv::Mat mask() const;  // CV_8U 0/255
+};
+
+// Render the model posed by `kin` (reference-frame coordinates, as seen by
+// `camera`: x_cam = R x + t) into an image of the camera's size.
+ModelImage render_model(const BodyShape& shape, const Kinematics& kin, const CameraModel& camera);
+
+// Intersection over union of two 0/non-zero masks of the same size.
+double mask_iou(const cv::Mat& a, const cv::Mat& b);
+
+}  // namespace kagemusha

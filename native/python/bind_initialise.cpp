@@ -1,0 +1,188 @@
+// Bindings of the initial-pose stage: body model, silhouette database,
+// per-frame initial pose. Conversions only; the work runs without the GIL.
+#include <pybind11/eigen.h>
+#include <pybind11/functional.h>
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+#include <pybind11/stl/filesystem.h>
+
+#include "bindings.h"
+#include "conversions.h"
+#include "kagemusha/initialise/initial_pose.h"
+#include "kagemusha/initialise/silhouette_database.h"
+#include "kagemusha/model/rasterizer.h"
+#include "kagemusha/take/pose_json.h"
+
+namespace py = pybind11;
+namespace fs = std::filesystem;
+using namespace kagemusha;
+using kagemusha::python::json_to_python;
+using kagemusha::python::python_to_json;
+
+namespace {
+
+using MaskArray = py::array_t<uint8_t, py::array::c_style | py::array::forcecast>;
+
+py::list joints_list(const BodyShape& shape, const BodyPose& pose) {
+  py::list out;
+  for (const Eigen::Vector3d& j : cmu_joints(shape, forward_kinematics(shape, pose))) out.append(py::make_tuple(j.x(), j.y(), j.z()));
+  return out;
+}
+
+py::dict entry_dict(const SilhouetteDatabase& db, int i) {
+  const DatabaseEntry& e = db.entry(static_cast<size_t>(i));
+  py::dict d;
+  d["index"] = i;
+  d["pose_id"] = e.pose_id;
+  d["family"] = pose_family_name(e.family);
+  d["yaw"] = e.view.yaw;
+  d["elevation"] = e.view.elevation;
+  d["pose"] = json_to_python(pose_to_json(e.pose));
+  return d;
+}
+
+BodyShape shape_arg(const py::object& shape) {
+  if (shape.is_none()) return BodyShape::standard_adult();
+  if (py::isinstance<py::float_>(shape) || py::isinstance<py::int_>(shape)) return BodyShape::standard_adult(shape.cast<double>());
+  return shape_from_json(python_to_json(shape), "body shape");
+}
+
+py::dict initial_pose_dict(const InitialPose& r, const BodyShape& shape, const CameraModel& camera,
+                           const SilhouetteDatabase& db) {
+  py::dict d;
+  py::list matches;
+  for (const DatabaseMatch& m : r.matches) matches.append(py::make_tuple(m.entry, m.distance));
+  d["matches"] = matches;
+  d["entry"] = entry_dict(db, r.entry);
+  d["family"] = pose_family_name(r.family);
+  const BodyPose matched_world = pose_camera_to_world(r.matched, camera);
+  const BodyPose refined_world = pose_camera_to_world(r.refined, camera);
+  d["matched_pose"] = json_to_python(pose_to_json(matched_world));
+  d["refined_pose"] = json_to_python(pose_to_json(refined_world));
+  d["matched_joints"] = joints_list(shape, matched_world);
+  d["refined_joints"] = joints_list(shape, refined_world);
+  d["joint_names"] = cmu_joint_names();
+  py::dict parts;
+  for (int i = 0; i < kPartCount; ++i) {
+    const PartEstimate& p = r.parts[i];
+    py::dict pd;
+    pd["observed"] = p.observed;
+    pd["confidence"] = p.confidence;
+    pd["mahalanobis"] = p.mahalanobis;
+    pd["candidate_lines"] = p.candidate_lines;
+    if (p.observed) pd["line"] = py::make_tuple(p.line.start.x(), p.line.start.y(), p.line.end.x(), p.line.end.y());
+    parts[part_name(static_cast<Part>(i))] = pd;
+  }
+  d["parts"] = parts;
+  d["match_distance"] = r.match_distance;
+  d["iou_matched"] = r.iou_matched;
+  d["iou_refined"] = r.iou_refined;
+  d["confidence"] = r.confidence;
+  d["seconds_match"] = r.seconds_match;
+  d["seconds_ekf"] = r.seconds_ekf;
+  return d;
+}
+
+}  // namespace
+
+void bind_initialise(py::module_& m) {
+  m.def("body_shape", [](double height) { return json_to_python(shape_to_json(BodyShape::standard_adult(height))); },
+        py::arg("height") = 1.70, "The standard adult body model of this height, as the take stores it.");
+  m.def(
+      "model_joints",
+      [](const py::object& pose, const py::object& shape) {
+        return joints_list(shape_arg(shape), pose_from_json(python_to_json(pose), "pose"));
+      },
+      py::arg("pose"), py::arg("shape") = py::none(), "The 14 CMU-named joints of a pose (its frame).");
+  m.def("cmu_joint_names", &cmu_joint_names);
+  m.def(
+      "render_model_mask",
+      [](const py::object& pose, const CameraModel& camera, const py::object& shape) {
+        const BodyShape s = shape_arg(shape);
+        const BodyPose p = pose_from_json(python_to_json(pose), "pose");
+        cv::Mat mask;
+        {
+          py::gil_scoped_release release;
+          mask = render_model(s, forward_kinematics(s, p), camera).mask();
+        }
+        return python::mat_to_array(mask);
+      },
+      py::arg("pose"), py::arg("camera"), py::arg("shape") = py::none(),
+      "The body model's silhouette (0/255) for a world-frame pose seen by camera.");
+  m.def(
+      "render_model_labels",
+      [](const py::object& pose, const CameraModel& camera, const py::object& shape) {
+        const BodyShape s = shape_arg(shape);
+        const BodyPose p = pose_from_json(python_to_json(pose), "pose");
+        return python::mat_to_array(render_model(s, forward_kinematics(s, p), camera).labels);
+      },
+      py::arg("pose"), py::arg("camera"), py::arg("shape") = py::none(),
+      "Part index per pixel (255: none) for a world-frame pose seen by camera.");
+
+  py::class_<SilhouetteDatabase>(m, "SilhouetteDatabase",
+                                 "Stored silhouettes of the body model with their pose parameters.")
+      .def_static(
+          "build",
+          [](int poses, int yaws, std::vector<double> elevations, uint32_t seed, std::function<void(double)> progress) {
+            DatabaseSpec spec;
+            spec.poses = poses;
+            spec.yaws = yaws;
+            spec.elevations_deg = std::move(elevations);
+            spec.seed = seed;
+            SilhouetteDatabase::Progress callback;
+            if (progress)
+              callback = [&progress](double f) {
+                py::gil_scoped_acquire acquire;
+                progress(f);
+              };
+            py::gil_scoped_release release;
+            return SilhouetteDatabase::build(spec, callback);
+          },
+          py::arg("poses") = DatabaseSpec{}.poses, py::arg("yaws") = DatabaseSpec{}.yaws,
+          py::arg("elevations_deg") = DatabaseSpec{}.elevations_deg, py::arg("seed") = DatabaseSpec{}.seed,
+          py::arg("progress") = nullptr)
+      .def_static("load", &SilhouetteDatabase::load, py::arg("path"), py::call_guard<py::gil_scoped_release>())
+      .def("save", &SilhouetteDatabase::save, py::arg("path"), py::call_guard<py::gil_scoped_release>())
+      .def("__len__", &SilhouetteDatabase::size)
+      .def("entry", [](const SilhouetteDatabase& db, int i) { return entry_dict(db, i); }, py::arg("index"))
+      .def(
+          "query",
+          [](const SilhouetteDatabase& db, const MaskArray& mask, int k, bool exhaustive) {
+            const cv::Mat mask_mat = python::array_to_mat(mask);
+            std::vector<DatabaseMatch> matches;
+            {
+              py::gil_scoped_release release;
+              const auto d = silhouette_descriptor(normalise_silhouette(mask_mat).mask);
+              matches = exhaustive ? db.query_exhaustive(d, k) : db.query(d, k);
+            }
+            py::list out;
+            for (const auto& x : matches) out.append(py::make_tuple(x.entry, x.distance));
+            return out;
+          },
+          py::arg("mask"), py::arg("k") = 5, py::arg("exhaustive") = false,
+          "Best k entries for a person mask: list of (entry index, distance in normalised pixels).");
+
+  m.def(
+      "estimate_initial_pose",
+      [](const MaskArray& mask, const CameraModel& camera, const SilhouetteDatabase& db, const py::object& shape,
+         bool run_ekf, int candidates, int work_person_size) {
+        const cv::Mat mask_mat = python::array_to_mat(mask);
+        const BodyShape s = shape_arg(shape);
+        InitialPoseSettings settings;
+        settings.run_ekf = run_ekf;
+        settings.candidates = candidates;
+        settings.work_person_size = work_person_size;
+        InitialPose r;
+        {
+          py::gil_scoped_release release;
+          r = estimate_initial_pose(mask_mat, camera, s, db, settings);
+        }
+        return initial_pose_dict(r, s, camera, db);
+      },
+      py::arg("mask"), py::arg("camera"), py::arg("database"), py::arg("shape") = py::none(),
+      py::arg("run_ekf") = true, py::arg("candidates") = InitialPoseSettings{}.candidates,
+      py::arg("work_person_size") = InitialPoseSettings{}.work_person_size,
+      "Initial pose of the person in one frame (silhouette match + per-part EKF). Poses and joints are in the "
+      "camera's world frame.");
+}

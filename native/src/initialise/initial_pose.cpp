@@ -1,0 +1,239 @@
+#include "kagemusha/initialise/initial_pose.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+
+#include <Eigen/Cholesky>
+#include <opencv2/imgproc.hpp>
+
+#include "kagemusha/model/rasterizer.h"
+#include "kagemusha/util/errors.h"
+
+namespace kagemusha {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double seconds_since(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+cv::Rect mask_box(const cv::Mat& mask) { return cv::boundingRect(mask); }
+
+double mean_focal(const CameraModel& c) { return 0.5 * (c.K(0, 0) + c.K(1, 1)); }
+
+// Prior covariance of one part's state [r, d]: a wide rotation, and a
+// translation that is tight for limbs (they hang from the refined parent's
+// joint) and loose in depth for the torso (a silhouette says little about it).
+Matrix6d prior_for(Part p, const InitialPoseSettings& s) {
+  Matrix6d P = Matrix6d::Zero();
+  const bool torso = p == Part::kTorso;
+  const double r = torso ? s.rotation_sigma_torso : s.rotation_sigma_limb;
+  P.diagonal().head<3>().setConstant(r * r);
+  if (torso) {
+    const double t = s.translation_sigma_torso;
+    P.diagonal().tail<3>() << t * t, t * t, 16 * t * t;
+  } else {
+    P.diagonal().tail<3>().setConstant(s.translation_sigma_limb * s.translation_sigma_limb);
+  }
+  return P;
+}
+
+struct Candidate {
+  BodyPose pose;
+  ModelImage image;
+  std::array<CentreLine, kPartCount> lines;
+};
+
+}  // namespace
+
+CameraModel camera_frame_of(const CameraModel& camera) {
+  CameraModel c = camera;
+  c.R.setIdentity();
+  c.t.setZero();
+  return c;
+}
+
+BodyPose pose_camera_to_world(const BodyPose& pose, const CameraModel& camera) {
+  BodyPose w = pose;
+  w.root_position = camera.R.transpose() * (pose.root_position - camera.t);
+  w.root_rotation = vector_from_rotation(camera.R.transpose() * rotation_from_vector(pose.root_rotation));
+  return w;
+}
+
+BodyPose pose_world_to_camera(const BodyPose& pose, const CameraModel& camera) {
+  BodyPose c = pose;
+  c.root_position = camera.R * pose.root_position + camera.t;
+  c.root_rotation = vector_from_rotation(camera.R * rotation_from_vector(pose.root_rotation));
+  return c;
+}
+
+BodyPose place_entry(const DatabaseEntry& entry, const NormalisedSilhouette& query, const cv::Mat& mask,
+                     const CameraModel& camera, const BodyShape& shape, const SilhouetteDatabase& database) {
+  const double size_ratio = shape.height / database.shape().height;
+  const double extent_px = std::max(query.box.width, query.box.height);
+  double depth = mean_focal(camera) * entry.extent_m * size_ratio / extent_px;
+  const Eigen::Vector2d pelvis_px =
+      query.to_source(Eigen::Vector2d(entry.pelvis_normalised[0], entry.pelvis_normalised[1]));
+  Eigen::Vector3d ray = camera.pixel_ray(pelvis_px);
+  // The database saw the body on its optical axis; here it sits on `ray`, so
+  // turn it by the rotation taking the axis onto the ray (same view of the body).
+  const Eigen::Matrix3d Q = Eigen::Quaterniond::FromTwoVectors(Eigen::Vector3d::UnitZ(), ray).toRotationMatrix();
+  BodyPose pose = entry.pose;
+  pose.root_rotation = vector_from_rotation(Q * rotation_from_vector(entry.pose.root_rotation));
+  pose.root_position = ray * (depth / ray.z());
+  const CameraModel frame_camera = camera_frame_of(camera);
+  const cv::Rect target = mask_box(mask);
+  const Eigen::Vector2d target_centre(target.x + target.width / 2.0, target.y + target.height / 2.0);
+  // Render and compare: match the box's size (depth) and centre (ray).
+  for (int it = 0; it < 3; ++it) {
+    const ModelImage image = render_model(shape, forward_kinematics(shape, pose), frame_camera);
+    const cv::Rect box = mask_box(image.mask());
+    if (box.area() == 0) break;
+    const double ratio = double(std::max(box.width, box.height)) / std::max(target.width, target.height);
+    depth *= ratio;
+    const Eigen::Vector2d centre(box.x + box.width / 2.0, box.y + box.height / 2.0);
+    const Eigen::Vector2d root_px = camera.project_camera_point(pose.root_position);
+    ray = camera.pixel_ray(root_px + (target_centre - centre) * ratio);
+    pose.root_position = ray * (depth / ray.z());
+  }
+  return pose;
+}
+
+BodyPose aim_part(const BodyShape& shape, const BodyPose& pose, Part p, const Eigen::Vector3d& direction) {
+  if (p == Part::kTorso) throw InputError("aim_part: the torso is placed by the root, not aimed");
+  const JointLimits& limits = joint_limits(p);
+  // Components that turn the bone: flexion (x) and abduction (z); twist about
+  // the bone changes nothing here and keeps the matched value.
+  std::vector<int> free;
+  for (int c : {0, 2})
+    if (limits.upper[c] > limits.lower[c]) free.push_back(c);
+  BodyPose out = pose;
+  if (free.empty()) return out;
+  const Kinematics kin = forward_kinematics(shape, pose);
+  const Eigen::Matrix3d parent = kin.parts[index(parent_of(p))].rotation;
+  const Eigen::Vector3d rest = shape.rest_direction[index(p)];
+  const Eigen::Vector3d target = direction.normalized();
+  Eigen::Vector3d theta = pose.joint_rotation[index(p)];
+  const auto residual = [&](const Eigen::Vector3d& th) { return Eigen::Vector3d(parent * rotation_from_vector(th) * rest - target); };
+  const int n = static_cast<int>(free.size());
+  for (int it = 0; it < 12; ++it) {
+    const Eigen::Vector3d r = residual(theta);
+    Eigen::MatrixXd J(3, n);
+    for (int k = 0; k < n; ++k) {
+      Eigen::Vector3d step = theta;
+      step[free[static_cast<size_t>(k)]] += 1e-6;
+      J.col(k) = (residual(step) - r) / 1e-6;
+    }
+    const Eigen::MatrixXd A = J.transpose() * J + 1e-6 * Eigen::MatrixXd::Identity(n, n);
+    const Eigen::VectorXd delta = A.ldlt().solve(-J.transpose() * r);
+    for (int k = 0; k < n; ++k) theta[free[static_cast<size_t>(k)]] += delta[k];
+    theta = theta.cwiseMax(limits.lower).cwiseMin(limits.upper);
+    if (delta.norm() < 1e-7) break;
+  }
+  out.joint_rotation[index(p)] = theta;
+  return out;
+}
+
+InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera, const BodyShape& shape,
+                                  const SilhouetteDatabase& database, const InitialPoseSettings& settings) {
+  if (mask.empty() || mask.type() != CV_8U) throw InputError("initial pose needs an 8-bit person mask");
+  if (mask.cols != camera.width || mask.rows != camera.height)
+    throw InputError("mask is " + std::to_string(mask.cols) + "x" + std::to_string(mask.rows) + " but camera '" +
+                     camera.name + "' is " + std::to_string(camera.width) + "x" + std::to_string(camera.height));
+  const auto t0 = Clock::now();
+  // Work at a moderate size: the database is 64 px across, the centre lines
+  // need a few pixels per limb width, more only costs time.
+  const cv::Rect person = mask_box(mask);
+  if (person.area() == 0) throw InputError("initial pose: the mask has no person pixels");
+  const double scale = settings.work_person_size > 0
+                           ? std::min(1.0, double(settings.work_person_size) / std::max(person.width, person.height))
+                           : 1.0;
+  const CameraModel work_camera = camera_frame_of(scale < 1.0 ? camera.scaled(scale) : camera);
+  cv::Mat work_mask;
+  if (scale < 1.0) {
+    cv::resize(mask, work_mask, cv::Size(work_camera.width, work_camera.height), 0, 0, cv::INTER_AREA);
+    cv::threshold(work_mask, work_mask, 127, 255, cv::THRESH_BINARY);
+  } else {
+    cv::compare(mask, 0, work_mask, cv::CMP_GT);
+  }
+  if (cv::countNonZero(work_mask) == 0) throw InputError("initial pose: the mask has no person pixels");
+
+  InitialPose out;
+  const NormalisedSilhouette query = normalise_silhouette(work_mask);
+  out.matches = database.query(silhouette_descriptor(query.mask), settings.candidates);
+  out.entry = out.matches.front().entry;
+  out.family = database.entry(static_cast<size_t>(out.entry)).family;
+  out.match_distance = out.matches.front().distance;
+
+  std::vector<Candidate> candidates;
+  for (const DatabaseMatch& m : out.matches) {
+    Candidate c;
+    c.pose = place_entry(database.entry(static_cast<size_t>(m.entry)), query, work_mask, work_camera, shape, database);
+    c.image = render_model(shape, forward_kinematics(shape, c.pose), work_camera);
+    c.lines = centre_lines(work_mask, c.image);
+    candidates.push_back(std::move(c));
+  }
+  out.matched = candidates.front().pose;
+  out.iou_matched = mask_iou(candidates.front().image.mask(), work_mask);
+  out.seconds_match = seconds_since(t0);
+
+  const auto t1 = Clock::now();
+  BodyPose pose = out.matched;
+  if (settings.run_ekf) {
+    for (int i = 0; i < kPartCount; ++i) {
+      const Part p = static_cast<Part>(i);
+      const Kinematics kin = forward_kinematics(shape, pose);
+      const PartFrame& f = kin.parts[i];
+      const Eigen::Vector2d a = work_camera.project_camera_point(f.joint);
+      const Eigen::Vector2d b = work_camera.project_camera_point(f.end);
+      if (!a.allFinite() || !b.allFinite()) continue;
+      // Candidate lines: this part's and its mirror's in every placed match
+      // (left and right limbs are the usual confusion), kept if they overlap.
+      std::vector<PlaneObservation> observations;
+      std::vector<const CentreLine*> sources;
+      const double depth = std::max(0.1, 0.5 * (f.joint.z() + f.end.z()));
+      for (const Candidate& c : candidates)
+        for (const Part q : {p, mirror_of(p)}) {
+          const CentreLine& line = c.lines[index(q)];
+          if (!line.valid || !segments_overlap(a, b, line.start, line.end)) continue;
+          PlaneObservation o;
+          o.normal = plane_normal(work_camera.pixel_ray(line.start), work_camera.pixel_ray(line.end));
+          const double sigma_px = settings.pixel_sigma / (0.3 + 0.7 * line.confidence);
+          o.sigma = sigma_px * depth / mean_focal(work_camera);
+          observations.push_back(o);
+          sources.push_back(&line);
+          if (q == p && mirror_of(p) == p) break;
+        }
+      PartEstimate& est = out.parts[i];
+      est.candidate_lines = static_cast<int>(observations.size());
+      if (observations.empty()) continue;
+      PartEkfSettings ekf;
+      ekf.prior_covariance = prior_for(p, settings);
+      const PartEkfResult r = refine_part(f.joint, f.end, f.joint, observations, ekf);
+      if (!r.updated) continue;
+      const CentreLine& chosen = *sources[static_cast<size_t>(r.chosen)];
+      est.observed = true;
+      est.mahalanobis = r.mahalanobis[static_cast<size_t>(r.chosen)];
+      est.confidence = chosen.confidence;
+      est.line = chosen;
+      est.line.start = chosen.start / scale;
+      est.line.end = chosen.end / scale;
+      if (p == Part::kTorso) {
+        pose.root_rotation =
+            vector_from_rotation(rotation_from_vector(r.state.head<3>()) * rotation_from_vector(pose.root_rotation));
+        pose.root_position += r.state.tail<3>();
+      } else {
+        pose = aim_part(shape, pose, p, r.end - r.start);
+      }
+    }
+  }
+  out.refined = pose;
+  out.iou_refined = mask_iou(render_model(shape, forward_kinematics(shape, pose), work_camera).mask(), work_mask);
+  out.seconds_ekf = seconds_since(t1);
+  out.confidence = std::clamp(out.iou_refined, 0.0, 1.0);
+  return out;
+}
+
+}  // namespace kagemusha

@@ -1,0 +1,110 @@
+#include "kagemusha/model/rasterizer.h"
+
+#include <algorithm>
+#include <numeric>
+#include <vector>
+
+#include <opencv2/imgproc.hpp>
+
+namespace kagemusha {
+namespace {
+
+// Samples per part: enough for sub-pixel hulls at database resolution and
+// within a pixel or two on a 1080p frame.
+constexpr int kRings = 4;
+constexpr int kPerRing = 16;
+
+const std::array<std::vector<Eigen::Vector3d>, kPartCount>& samples_for(const BodyShape& shape) {
+  // Samples depend only on the shape; cache the last shape per thread
+  // because database builds render one shape thousands of times.
+  thread_local BodyShape cached_shape;
+  thread_local std::array<std::vector<Eigen::Vector3d>, kPartCount> cached;
+  thread_local bool valid = false;
+  bool same = valid && cached_shape.height == shape.height;
+  for (int i = 0; same && i < kPartCount; ++i) {
+    const PartShape& a = cached_shape.parts[i];
+    const PartShape& b = shape.parts[i];
+    same = a.length == b.length && a.radius_x == b.radius_x && a.radius_z == b.radius_z && a.taper == b.taper &&
+           a.cap_start == b.cap_start && a.cap_end == b.cap_end &&
+           cached_shape.rest_direction[i] == shape.rest_direction[i];
+  }
+  if (!same) {
+    for (int i = 0; i < kPartCount; ++i)
+      cached[i] = part_surface_samples(shape.parts[i], shape.rest_direction[i], kRings, kPerRing);
+    cached_shape = shape;
+    valid = true;
+  }
+  return cached;
+}
+
+}  // namespace
+
+cv::Mat ModelImage::mask() const {
+  cv::Mat m;
+  cv::compare(labels, kNoPart, m, cv::CMP_NE);
+  return m;
+}
+
+ModelImage render_model(const BodyShape& shape, const Kinematics& kin, const CameraModel& camera) {
+  ModelImage out;
+  out.labels = cv::Mat(camera.height, camera.width, CV_8U, cv::Scalar(kNoPart));
+  const auto& samples = samples_for(shape);
+  std::array<std::vector<cv::Point>, kPartCount> hulls;
+  std::vector<cv::Point> projected;
+  constexpr int kSubpixel = 4;  // fillConvexPoly fractional bits
+  for (int i = 0; i < kPartCount; ++i) {
+    const PartFrame& f = kin.parts[i];
+    ProjectedPart& pp = out.parts[i];
+    projected.clear();
+    pp.in_view = true;
+    for (const Eigen::Vector3d& s : samples[i]) {
+      const Eigen::Vector3d x = camera.R * (f.joint + f.rotation * s) + camera.t;
+      if (x.z() < 0.05) {
+        pp.in_view = false;
+        break;
+      }
+      const Eigen::Vector2d uv = camera.project_camera_point(x);
+      projected.emplace_back(static_cast<int>(std::lround(uv.x() * (1 << kSubpixel))),
+                             static_cast<int>(std::lround(uv.y() * (1 << kSubpixel))));
+    }
+    const Eigen::Vector3d joint_cam = camera.R * f.joint + camera.t;
+    const Eigen::Vector3d end_cam = camera.R * f.end + camera.t;
+    pp.depth = 0.5 * (joint_cam.z() + end_cam.z());
+    if (!pp.in_view) continue;
+    pp.joint_px = camera.project_camera_point(joint_cam);
+    pp.end_px = camera.project_camera_point(end_cam);
+    cv::convexHull(projected, hulls[i]);
+    pp.area_px = cv::contourArea(hulls[i]) / double(1 << (2 * kSubpixel));
+  }
+  std::array<int, kPartCount> order;
+  std::iota(order.begin(), order.end(), 0);
+  std::sort(order.begin(), order.end(), [&](int a, int b) { return out.parts[a].depth > out.parts[b].depth; });
+  for (const int i : order)
+    if (out.parts[i].in_view && hulls[i].size() >= 3)
+      cv::fillConvexPoly(out.labels, hulls[i], cv::Scalar(i), cv::LINE_8, kSubpixel);
+  // Visible pixels per part: one pass over the label image.
+  std::array<int, 256> counts{};
+  for (int r = 0; r < out.labels.rows; ++r) {
+    const uint8_t* row = out.labels.ptr<uint8_t>(r);
+    for (int c = 0; c < out.labels.cols; ++c) ++counts[row[c]];
+  }
+  for (int i = 0; i < kPartCount; ++i) out.parts[i].visible_px = counts[i];
+  return out;
+}
+
+double mask_iou(const cv::Mat& a, const cv::Mat& b) {
+  CV_Assert(a.size() == b.size() && a.type() == CV_8U && b.type() == CV_8U);
+  long long inter = 0, uni = 0;
+  for (int r = 0; r < a.rows; ++r) {
+    const uint8_t* pa = a.ptr<uint8_t>(r);
+    const uint8_t* pb = b.ptr<uint8_t>(r);
+    for (int c = 0; c < a.cols; ++c) {
+      const bool x = pa[c] != 0, y = pb[c] != 0;
+      inter += x && y;
+      uni += x || y;
+    }
+  }
+  return uni == 0 ? 0.0 : static_cast<double>(inter) / static_cast<double>(uni);
+}
+
+}  // namespace kagemusha

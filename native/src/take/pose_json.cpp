@@ -1,0 +1,95 @@
+#include "kagemusha/take/pose_json.h"
+
+#include "kagemusha/util/errors.h"
+
+namespace kagemusha {
+namespace {
+
+nlohmann::json vec(const Eigen::Vector3d& v) { return {v.x(), v.y(), v.z()}; }
+
+Eigen::Vector3d vec_from(const nlohmann::json& j, const std::string& origin, const std::string& field) {
+  if (!j.is_array() || j.size() != 3 || !j[0].is_number() || !j[1].is_number() || !j[2].is_number())
+    throw FormatError(origin, field, "must be a list of 3 numbers");
+  return {j[0].get<double>(), j[1].get<double>(), j[2].get<double>()};
+}
+
+}  // namespace
+
+nlohmann::json pose_to_json(const BodyPose& pose) {
+  nlohmann::json joints = nlohmann::json::object();
+  for (int i = 1; i < kPartCount; ++i) joints[part_name(static_cast<Part>(i))] = vec(pose.joint_rotation[i]);
+  return {{"root_position", vec(pose.root_position)}, {"root_rotation", vec(pose.root_rotation)}, {"joints", joints}};
+}
+
+BodyPose pose_from_json(const nlohmann::json& j, const std::string& origin) {
+  if (!j.is_object()) throw FormatError(origin, "pose", "must be an object");
+  BodyPose pose;
+  if (!j.contains("root_position")) throw FormatError(origin, "pose.root_position", "is missing");
+  if (!j.contains("root_rotation")) throw FormatError(origin, "pose.root_rotation", "is missing");
+  pose.root_position = vec_from(j["root_position"], origin, "pose.root_position");
+  pose.root_rotation = vec_from(j["root_rotation"], origin, "pose.root_rotation");
+  if (j.contains("joints")) {
+    if (!j["joints"].is_object()) throw FormatError(origin, "pose.joints", "must be an object");
+    for (const auto& [name, value] : j["joints"].items()) {
+      Part p;
+      try {
+        p = part_from_name(name);
+      } catch (const InputError&) {
+        throw FormatError(origin, "pose.joints." + name, "is not a body part name");
+      }
+      if (p == Part::kTorso) throw FormatError(origin, "pose.joints.torso", "the torso has no joint (use root_rotation)");
+      pose.joint_rotation[index(p)] = vec_from(value, origin, "pose.joints." + name);
+    }
+  }
+  return pose;
+}
+
+nlohmann::json shape_to_json(const BodyShape& shape) {
+  nlohmann::json parts = nlohmann::json::object();
+  for (int i = 0; i < kPartCount; ++i) {
+    const PartShape& p = shape.parts[i];
+    parts[part_name(static_cast<Part>(i))] = {
+        {"length", p.length}, {"radius_x", p.radius_x}, {"radius_z", p.radius_z}, {"taper", p.taper}};
+  }
+  return {{"height", shape.height}, {"parts", parts}};
+}
+
+BodyShape shape_from_json(const nlohmann::json& j, const std::string& origin) {
+  if (!j.is_object() || !j.contains("height") || !j["height"].is_number())
+    throw FormatError(origin, "body_model.height", "must be a number (metres)");
+  BodyShape shape = BodyShape::standard_adult(j["height"].get<double>());
+  if (j.contains("parts")) {
+    for (const auto& [name, value] : j["parts"].items()) {
+      Part p;
+      try {
+        p = part_from_name(name);
+      } catch (const InputError&) {
+        throw FormatError(origin, "body_model.parts." + name, "is not a body part name");
+      }
+      PartShape& ps = shape.parts[index(p)];
+      const auto number = [&](const char* key, double& out) {
+        if (!value.contains(key)) return;
+        if (!value[key].is_number() || value[key].get<double>() <= 0)
+          throw FormatError(origin, "body_model.parts." + name + "." + key, "must be a positive number");
+        out = value[key].get<double>();
+      };
+      number("length", ps.length);
+      number("radius_x", ps.radius_x);
+      number("radius_z", ps.radius_z);
+      number("taper", ps.taper);
+    }
+  }
+  // Joints below the first level sit at the end of their parent's bone.
+  for (int i = 0; i < kPartCount; ++i) {
+    const Part p = static_cast<Part>(i);
+    if (chain_level(p) >= 2) {
+      const Part q = parent_of(p);
+      shape.joint_offset[i] = shape.rest_direction[index(q)] * shape.parts[index(q)].length;
+    }
+  }
+  shape.joint_offset[index(Part::kHead)] = {0, shape.parts[index(Part::kTorso)].length, 0};
+  shape.validate();
+  return shape;
+}
+
+}  // namespace kagemusha
