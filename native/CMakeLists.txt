@@ -27,6 +27,7 @@ add_library(kagemusha_core STATIC
   src/take/take_io.cpp
   src/take/pose_json.cpp
   src/pipeline/silhouette_job.cpp
+  src/pipeline/initial_pose_job.cpp
   src/model/body_model.cpp
   src/model/rasterizer.cpp
   src/initialise/silhouette_database.cpp

@@ -79,6 +79,37 @@ def cmd_silhouettes(args):
     return 0
 
 
+def cmd_build_db(args):
+    native = _native()
+    output = os.path.abspath(args.output or native.default_database_path())
+    progress = ProgressLine(not args.quiet)
+    started = time.monotonic()
+    db = native.SilhouetteDatabase.build(poses=args.poses, yaws=args.yaws, seed=args.seed,
+                                         progress=lambda f: progress(f, "rendering model silhouettes"))
+    os.makedirs(os.path.dirname(output), exist_ok=True)
+    db.save(output)
+    print(json.dumps({"database": output, "entries": len(db), "poses": args.poses, "yaws": args.yaws,
+                      "seed": args.seed, "seconds": round(time.monotonic() - started, 2),
+                      "size_bytes": os.path.getsize(output)}, indent=1))
+    return 0
+
+
+def cmd_init(args):
+    native = _native()
+    report = native.estimate_take_initial_pose(
+        os.path.abspath(args.take),
+        output=os.path.abspath(args.output) if args.output else "",
+        database=args.database or "",
+        height=args.height or 0.0,
+        stride=args.stride,
+        confident=args.confident,
+        run_ekf=not args.no_ekf,
+        progress=ProgressLine(not args.quiet),
+    )
+    print(json.dumps({"take": os.path.abspath(args.output or args.take), **report}, indent=1))
+    return 0
+
+
 def take_summary(manifest):
     """The JSON summary `info` prints: what a user or a script wants first."""
     frames = manifest["frames"]
@@ -97,8 +128,19 @@ def take_summary(manifest):
         "stages": {s["name"]: {"seconds": round(s["seconds"], 3), **s["settings"]} for s in manifest["stages"]},
         "frames_flagged": {flag: len(idx) for flag, idx in flagged.items()},
         "reinitialised_frames": flagged.get("reinitialised", []),
+        "initial_pose": _initial_pose_summary(manifest, flagged),
         "warnings": manifest["warnings"],
     }
+
+
+def _initial_pose_summary(manifest, flagged):
+    stage = next((s for s in manifest["stages"] if s["name"] == "initial_pose"), None)
+    if stage is None:
+        return None
+    body = manifest.get("body_model") or {}
+    return {"confident_frames": flagged.get("init_confident", []), "manual_frames": flagged.get("init_manual", []),
+            "best_frame": stage["summary"].get("best_frame"), "height": body.get("height"),
+            "height_source": body.get("height_source")}
 
 
 def cmd_info(args):
@@ -153,6 +195,26 @@ def build_parser():
     p.add_argument("--no-refine", action="store_true", help="skip the full-resolution boundary refinement")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     p.set_defaults(run=cmd_silhouettes)
+
+    p = verbs.add_parser("build-db", help="render the silhouette database of the body model (cached for 'init')")
+    p.add_argument("-o", "--output", help="database file (default: the cache path 'init' uses)")
+    p.add_argument("--poses", type=int, default=400, help="pose-set size (entries = poses x yaws x 3 elevations)")
+    p.add_argument("--yaws", type=int, default=24, help="views around the body")
+    p.add_argument("--seed", type=int, default=1, help="pose-set seed (same seed, same file)")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(run=cmd_build_db)
+
+    p = verbs.add_parser("init", help="initial pose of every frame of a take (silhouette database + EKF)")
+    p.add_argument("take")
+    p.add_argument("-o", "--output", help="write a new take here instead of replacing TAKE")
+    p.add_argument("--database", help="silhouette database file (default: cached, built on first use)")
+    p.add_argument("--height", type=float, help="the person's height in metres (default: from the floor "
+                   "when calibrated, else 1.70)")
+    p.add_argument("--stride", type=int, default=1, help="every Nth frame")
+    p.add_argument("--confident", type=float, default=0.5, help="frame-confidence threshold (0..1)")
+    p.add_argument("--no-ekf", action="store_true", help="matched pose only, without the per-part EKF")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(run=cmd_init)
 
     p = verbs.add_parser("info", help="JSON summary of a take")
     p.add_argument("take")

@@ -12,6 +12,7 @@
 #include "kagemusha/initialise/initial_pose.h"
 #include "kagemusha/initialise/silhouette_database.h"
 #include "kagemusha/model/rasterizer.h"
+#include "kagemusha/pipeline/initial_pose_job.h"
 #include "kagemusha/take/pose_json.h"
 
 namespace py = pybind11;
@@ -79,14 +80,91 @@ py::dict initial_pose_dict(const InitialPose& r, const BodyShape& shape, const C
   d["iou_matched"] = r.iou_matched;
   d["iou_refined"] = r.iou_refined;
   d["confidence"] = r.confidence;
+  d["spread_m"] = r.spread_m;
+  d["truncated"] = r.truncated;
+  d["frame_confidence"] = frame_confidence(r);
   d["seconds_match"] = r.seconds_match;
   d["seconds_ekf"] = r.seconds_ekf;
   return d;
 }
 
+ProgressCallback python_progress(const std::function<bool(double, const std::string&)>& progress) {
+  if (!progress) return {};
+  return [&progress](double f, const std::string& msg) {
+    py::gil_scoped_acquire acquire;
+    py::object r = py::cast(progress(f, msg));
+    return r.is_none() ? true : r.cast<bool>();
+  };
+}
+
 }  // namespace
 
 void bind_initialise(py::module_& m) {
+  m.def("default_database_path", [] { return default_database_path().string(); },
+        "Where the silhouette database is cached ($KAGEMUSHA_DATABASE overrides).");
+  m.def(
+      "load_database",
+      [](const std::string& path, std::function<bool(double, const std::string&)> progress) {
+        const ProgressCallback callback = python_progress(progress);
+        py::gil_scoped_release release;
+        return load_or_build_database(path, callback);
+      },
+      py::arg("path") = "", py::arg("progress") = nullptr,
+      "The silhouette database at path (default: the cached one, built on first use).");
+  m.def(
+      "estimate_take_initial_pose",
+      [](const fs::path& take, const fs::path& output, const std::string& database, double height, int stride,
+         double confident, bool run_ekf, std::function<bool(double, const std::string&)> progress) {
+        InitialPoseJobOptions o;
+        o.take = take;
+        o.output_take = output;
+        o.database = database;
+        o.height = height;
+        o.stride = stride;
+        o.confident = confident;
+        o.settings.run_ekf = run_ekf;
+        const ProgressCallback callback = python_progress(progress);
+        InitialPoseJobReport report;
+        {
+          py::gil_scoped_release release;
+          report = run_initial_pose_job(o, callback);
+        }
+        return json_to_python(report.to_json());
+      },
+      py::arg("take"), py::arg("output") = "", py::arg("database") = "", py::arg("height") = 0.0,
+      py::arg("stride") = 1, py::arg("confident") = InitialPoseJobOptions{}.confident, py::arg("run_ekf") = true,
+      py::arg("progress") = nullptr,
+      "Initial pose of every frame of a take (silhouette database + EKF); rewrites the take (or writes output).");
+  m.def(
+      "set_take_frame_pose",
+      [](const fs::path& take, int frame, const py::object& pose) {
+        const nlohmann::json j = python_to_json(pose);
+        py::gil_scoped_release release;
+        set_take_frame_pose(take, frame, j);
+      },
+      py::arg("take"), py::arg("frame"), py::arg("pose"),
+      "Store a hand-made pose (take's world frame) as a frame's initial pose; flags it init_manual.");
+  m.def(
+      "body_rest_bones",
+      [](const py::object& shape) {
+        const BodyShape s = shape_arg(shape);
+        const Kinematics kin = forward_kinematics(s, BodyPose{});
+        py::list out;
+        for (int i = 0; i < kPartCount; ++i) {
+          const Part p = static_cast<Part>(i);
+          py::dict d;
+          d["name"] = part_name(p);
+          d["parent"] = p == Part::kTorso ? py::object(py::none()) : py::object(py::str(part_name(parent_of(p))));
+          d["head"] = py::make_tuple(kin.parts[i].joint.x(), kin.parts[i].joint.y(), kin.parts[i].joint.z());
+          d["tail"] = py::make_tuple(kin.parts[i].end.x(), kin.parts[i].end.y(), kin.parts[i].end.z());
+          const JointLimits& l = joint_limits(p);
+          d["limits"] = py::make_tuple(l.lower, l.upper);
+          out.append(d);
+        }
+        return out;
+      },
+      py::arg("shape") = py::none(),
+      "The model's parts at rest in the body frame (x left, y up, z forward): name, parent, head, tail, limits.");
   m.def("body_shape", [](double height) { return json_to_python(shape_to_json(BodyShape::standard_adult(height))); },
         py::arg("height") = 1.70, "The standard adult body model of this height, as the take stores it.");
   m.def(

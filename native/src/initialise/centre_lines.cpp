@@ -5,6 +5,7 @@
 #include <vector>
 
 #include <Eigen/Eigenvalues>
+#include <opencv2/imgproc.hpp>
 
 namespace kagemusha {
 namespace {
@@ -20,17 +21,48 @@ struct Moments {
 
 }  // namespace
 
+cv::Mat nearest_part_labels(const cv::Mat& labels, double reach_px) {
+  // Distance transform with per-pixel labels: every pixel learns its nearest
+  // model pixel, whose part it then takes (within `reach_px`).
+  cv::Mat background;
+  cv::compare(labels, kNoPart, background, cv::CMP_EQ);
+  cv::Mat distance, nearest;
+  cv::distanceTransform(background, distance, nearest, cv::DIST_L2, cv::DIST_MASK_5, cv::DIST_LABEL_PIXEL);
+  // Label k (1-based) is the k-th zero pixel of `background` in row-major order.
+  std::vector<uint8_t> part_of_label(1, kNoPart);
+  for (int r = 0; r < labels.rows; ++r) {
+    const uint8_t* l = labels.ptr<uint8_t>(r);
+    for (int c = 0; c < labels.cols; ++c)
+      if (l[c] != kNoPart) part_of_label.push_back(l[c]);
+  }
+  cv::Mat owner(labels.size(), CV_8U);
+  for (int r = 0; r < labels.rows; ++r) {
+    const int* n = nearest.ptr<int>(r);
+    const float* d = distance.ptr<float>(r);
+    uint8_t* o = owner.ptr<uint8_t>(r);
+    for (int c = 0; c < labels.cols; ++c) {
+      const size_t k = static_cast<size_t>(std::max(0, n[c]));
+      o[c] = (d[c] <= reach_px && k < part_of_label.size()) ? part_of_label[k] : kNoPart;
+    }
+  }
+  return owner;
+}
+
 std::array<CentreLine, kPartCount> centre_lines(const cv::Mat& mask, const ModelImage& model,
                                                 const CentreLineSettings& settings) {
   CV_Assert(mask.size() == model.labels.size() && mask.type() == CV_8U);
+  // Person pixels outside the model are given to the nearest model part:
+  // where the model is a little off, the limb's pixels still reach its
+  // region and pull the line toward the limb (the EKF then follows).
+  const cv::Mat owner = nearest_part_labels(model.labels, settings.reach_px);
   std::array<Moments, kPartCount> parts;
   for (int r = 0; r < mask.rows; ++r) {
     const uint8_t* m = mask.ptr<uint8_t>(r);
     const uint8_t* l = model.labels.ptr<uint8_t>(r);
+    const uint8_t* o = owner.ptr<uint8_t>(r);
     for (int c = 0; c < mask.cols; ++c) {
-      if (l[c] == kNoPart) continue;
-      ++parts[l[c]].region_pixels;
-      if (m[c]) parts[l[c]].points.emplace_back(c, r);
+      if (l[c] != kNoPart) ++parts[l[c]].region_pixels;
+      if (m[c] && o[c] != kNoPart) parts[o[c]].points.emplace_back(c, r);
     }
   }
   std::array<CentreLine, kPartCount> lines{};

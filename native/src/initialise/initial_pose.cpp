@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <limits>
 #include <cmath>
 
 #include <Eigen/Cholesky>
@@ -46,6 +47,110 @@ struct Candidate {
   std::array<CentreLine, kPartCount> lines;
 };
 
+// Joints relative to the pelvis, in the camera frame: how two placed poses
+// differ in body configuration, whatever their depth.
+std::vector<Eigen::Vector3d> relative_joints(const BodyShape& shape, const BodyPose& pose) {
+  std::vector<Eigen::Vector3d> j = cmu_joints(shape, forward_kinematics(shape, pose));
+  for (auto& x : j) x -= pose.root_position;
+  return j;
+}
+
+double mean_distance(const std::vector<Eigen::Vector3d>& a, const std::vector<Eigen::Vector3d>& b) {
+  double s = 0;
+  for (size_t i = 0; i < a.size(); ++i) s += (a[i] - b[i]).norm();
+  return s / static_cast<double>(a.size());
+}
+
+struct ConsensusPick {
+  int index = 0;
+  double spread = 0.0;  // median joint distance of the candidates to the pick, metres
+};
+
+// Among candidates whose match distance is within `tolerance` of the best, take
+// the medoid (closest on average to all others, weighted by match quality).
+ConsensusPick pick_consensus(const std::vector<Candidate>& candidates, const std::vector<DatabaseMatch>& matches,
+                             const BodyShape& shape, double tolerance) {
+  const size_t n = candidates.size();
+  std::vector<std::vector<Eigen::Vector3d>> joints;
+  for (const Candidate& c : candidates) joints.push_back(relative_joints(shape, c.pose));
+  std::vector<double> weight(n);
+  for (size_t i = 0; i < n; ++i) weight[i] = std::exp(-(matches[i].distance - matches[0].distance) / 0.05);
+  ConsensusPick best;
+  double best_cost = std::numeric_limits<double>::infinity();
+  for (size_t i = 0; i < n; ++i) {
+    if (matches[i].distance > matches[0].distance + tolerance) continue;
+    double cost = 0;
+    for (size_t j = 0; j < n; ++j) cost += weight[j] * mean_distance(joints[i], joints[j]);
+    if (cost < best_cost) {
+      best_cost = cost;
+      best.index = static_cast<int>(i);
+    }
+  }
+  std::vector<double> d;
+  for (size_t j = 0; j < n; ++j)
+    if (static_cast<int>(j) != best.index) d.push_back(mean_distance(joints[static_cast<size_t>(best.index)], joints[j]));
+  if (!d.empty()) {
+    std::nth_element(d.begin(), d.begin() + static_cast<std::ptrdiff_t>(d.size() / 2), d.end());
+    best.spread = d[d.size() / 2];
+  }
+  return best;
+}
+
+// One pass of the per-part EKF over the parts in order (parents first), each
+// part's filter seeded by the pose its refined parents give it.
+BodyPose ekf_pass(BodyPose pose, const std::vector<Candidate>& candidates, const BodyShape& shape,
+                const CameraModel& work_camera, double scale, const InitialPoseSettings& settings,
+                std::array<PartEstimate, kPartCount>& parts) {
+  for (int i = 0; i < kPartCount; ++i) {
+    const Part p = static_cast<Part>(i);
+    const Kinematics kin = forward_kinematics(shape, pose);
+    const PartFrame& f = kin.parts[i];
+    const Eigen::Vector2d a = work_camera.project_camera_point(f.joint);
+    const Eigen::Vector2d b = work_camera.project_camera_point(f.end);
+    if (!a.allFinite() || !b.allFinite()) continue;
+    // Candidate lines: this part's and its mirror's in every placed match
+    // (left and right limbs are the usual confusion), kept if they overlap.
+    std::vector<PlaneObservation> observations;
+    std::vector<const CentreLine*> sources;
+    const double depth = std::max(0.1, 0.5 * (f.joint.z() + f.end.z()));
+    for (const Candidate& c : candidates)
+      for (const Part q : {p, mirror_of(p)}) {
+        const CentreLine& line = c.lines[index(q)];
+        if (!line.valid || !segments_overlap(a, b, line.start, line.end)) continue;
+        PlaneObservation o;
+        o.normal = plane_normal(work_camera.pixel_ray(line.start), work_camera.pixel_ray(line.end));
+        const double sigma_px = settings.pixel_sigma / (0.3 + 0.7 * line.confidence);
+        o.sigma = sigma_px * depth / mean_focal(work_camera);
+        observations.push_back(o);
+        sources.push_back(&line);
+        if (q == p && mirror_of(p) == p) break;
+      }
+    PartEstimate& est = parts[i];
+    est = PartEstimate{};
+    est.candidate_lines = static_cast<int>(observations.size());
+    if (observations.empty()) continue;
+    PartEkfSettings ekf;
+    ekf.prior_covariance = prior_for(p, settings);
+    const PartEkfResult r = refine_part(f.joint, f.end, f.joint, observations, ekf);
+    if (!r.updated) continue;
+    const CentreLine& chosen = *sources[static_cast<size_t>(r.chosen)];
+    est.observed = true;
+    est.mahalanobis = r.mahalanobis[static_cast<size_t>(r.chosen)];
+    est.confidence = chosen.confidence;
+    est.line = chosen;
+    est.line.start = chosen.start / scale;
+    est.line.end = chosen.end / scale;
+    if (p == Part::kTorso) {
+      pose.root_rotation =
+          vector_from_rotation(rotation_from_vector(r.state.head<3>()) * rotation_from_vector(pose.root_rotation));
+      pose.root_position += r.state.tail<3>();
+    } else {
+      pose = aim_part(shape, pose, p, r.end - r.start);
+    }
+  }
+  return pose;
+}
+
 }  // namespace
 
 CameraModel camera_frame_of(const CameraModel& camera) {
@@ -69,19 +174,39 @@ BodyPose pose_world_to_camera(const BodyPose& pose, const CameraModel& camera) {
   return c;
 }
 
+Eigen::Vector3d world_up_in_camera(const CameraModel& camera) {
+  // Calibrations (the shared recording, the ground truth) have z up; without
+  // one the world is the camera frame and the camera is taken to be level.
+  return camera.source == "calibration" ? Eigen::Vector3d(camera.R * Eigen::Vector3d::UnitZ())
+                                        : Eigen::Vector3d(0, -1, 0);
+}
+
+Eigen::Matrix3d view_on_ray(const Eigen::Vector3d& ray, const Eigen::Vector3d& up, double yaw) {
+  // A virtual camera looking along `ray` with the world's up in its y-z plane:
+  // in it the body is seen exactly as the database saw it, at the real
+  // elevation (so a view from above is not mistaken for a torso leaning).
+  const Eigen::Vector3d z = ray.normalized();
+  Eigen::Vector3d down = -(up - up.dot(z) * z);
+  if (down.norm() < 1e-6) down = Eigen::Vector3d::UnitY() - z * z.y();
+  const Eigen::Vector3d y = down.normalized();
+  const Eigen::Vector3d x = y.cross(z);
+  Eigen::Matrix3d frame;
+  frame << x, y, z;
+  const double elevation = std::asin(std::clamp(-up.normalized().dot(z), -1.0, 1.0));
+  return frame * view_rotation(yaw, elevation);
+}
+
 BodyPose place_entry(const DatabaseEntry& entry, const NormalisedSilhouette& query, const cv::Mat& mask,
-                     const CameraModel& camera, const BodyShape& shape, const SilhouetteDatabase& database) {
+                     const CameraModel& camera, const BodyShape& shape, const SilhouetteDatabase& database,
+                     const Eigen::Vector3d& up) {
   const double size_ratio = shape.height / database.shape().height;
   const double extent_px = std::max(query.box.width, query.box.height);
   double depth = mean_focal(camera) * entry.extent_m * size_ratio / extent_px;
   const Eigen::Vector2d pelvis_px =
       query.to_source(Eigen::Vector2d(entry.pelvis_normalised[0], entry.pelvis_normalised[1]));
   Eigen::Vector3d ray = camera.pixel_ray(pelvis_px);
-  // The database saw the body on its optical axis; here it sits on `ray`, so
-  // turn it by the rotation taking the axis onto the ray (same view of the body).
-  const Eigen::Matrix3d Q = Eigen::Quaterniond::FromTwoVectors(Eigen::Vector3d::UnitZ(), ray).toRotationMatrix();
   BodyPose pose = entry.pose;
-  pose.root_rotation = vector_from_rotation(Q * rotation_from_vector(entry.pose.root_rotation));
+  pose.root_rotation = vector_from_rotation(view_on_ray(ray, up, entry.view.yaw) * entry.body_rotation());
   pose.root_position = ray * (depth / ray.z());
   const CameraModel frame_camera = camera_frame_of(camera);
   const cv::Rect target = mask_box(mask);
@@ -161,6 +286,8 @@ InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera
   if (cv::countNonZero(work_mask) == 0) throw InputError("initial pose: the mask has no person pixels");
 
   InitialPose out;
+  out.truncated = person.x <= 1 || person.y <= 1 || person.x + person.width >= mask.cols - 1 ||
+                  person.y + person.height >= mask.rows - 1;
   const NormalisedSilhouette query = normalise_silhouette(work_mask);
   out.matches = database.query(silhouette_descriptor(query.mask), settings.candidates);
   out.entry = out.matches.front().entry;
@@ -170,11 +297,21 @@ InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera
   std::vector<Candidate> candidates;
   for (const DatabaseMatch& m : out.matches) {
     Candidate c;
-    c.pose = place_entry(database.entry(static_cast<size_t>(m.entry)), query, work_mask, work_camera, shape, database);
+    c.pose = place_entry(database.entry(static_cast<size_t>(m.entry)), query, work_mask, work_camera, shape, database,
+                         world_up_in_camera(camera));
     c.image = render_model(shape, forward_kinematics(shape, c.pose), work_camera);
     c.lines = centre_lines(work_mask, c.image);
     candidates.push_back(std::move(c));
   }
+  // Agreement among the best matches: silhouettes that several different
+  // poses explain equally well (front/back, which leg is forward) give a
+  // large spread, and such frames are not fit for initialising.
+  const ConsensusPick pick = pick_consensus(candidates, out.matches, shape, settings.consensus_tolerance);
+  if (pick.index != 0) std::swap(candidates.front(), candidates[static_cast<size_t>(pick.index)]);
+  out.entry = out.matches[static_cast<size_t>(pick.index)].entry;
+  out.family = database.entry(static_cast<size_t>(out.entry)).family;
+  out.match_distance = out.matches[static_cast<size_t>(pick.index)].distance;
+  out.spread_m = pick.spread;
   out.matched = candidates.front().pose;
   out.iou_matched = mask_iou(candidates.front().image.mask(), work_mask);
   out.seconds_match = seconds_since(t0);
@@ -182,51 +319,18 @@ InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera
   const auto t1 = Clock::now();
   BodyPose pose = out.matched;
   if (settings.run_ekf) {
-    for (int i = 0; i < kPartCount; ++i) {
-      const Part p = static_cast<Part>(i);
-      const Kinematics kin = forward_kinematics(shape, pose);
-      const PartFrame& f = kin.parts[i];
-      const Eigen::Vector2d a = work_camera.project_camera_point(f.joint);
-      const Eigen::Vector2d b = work_camera.project_camera_point(f.end);
-      if (!a.allFinite() || !b.allFinite()) continue;
-      // Candidate lines: this part's and its mirror's in every placed match
-      // (left and right limbs are the usual confusion), kept if they overlap.
-      std::vector<PlaneObservation> observations;
-      std::vector<const CentreLine*> sources;
-      const double depth = std::max(0.1, 0.5 * (f.joint.z() + f.end.z()));
-      for (const Candidate& c : candidates)
-        for (const Part q : {p, mirror_of(p)}) {
-          const CentreLine& line = c.lines[index(q)];
-          if (!line.valid || !segments_overlap(a, b, line.start, line.end)) continue;
-          PlaneObservation o;
-          o.normal = plane_normal(work_camera.pixel_ray(line.start), work_camera.pixel_ray(line.end));
-          const double sigma_px = settings.pixel_sigma / (0.3 + 0.7 * line.confidence);
-          o.sigma = sigma_px * depth / mean_focal(work_camera);
-          observations.push_back(o);
-          sources.push_back(&line);
-          if (q == p && mirror_of(p) == p) break;
-        }
-      PartEstimate& est = out.parts[i];
-      est.candidate_lines = static_cast<int>(observations.size());
-      if (observations.empty()) continue;
-      PartEkfSettings ekf;
-      ekf.prior_covariance = prior_for(p, settings);
-      const PartEkfResult r = refine_part(f.joint, f.end, f.joint, observations, ekf);
-      if (!r.updated) continue;
-      const CentreLine& chosen = *sources[static_cast<size_t>(r.chosen)];
-      est.observed = true;
-      est.mahalanobis = r.mahalanobis[static_cast<size_t>(r.chosen)];
-      est.confidence = chosen.confidence;
-      est.line = chosen;
-      est.line.start = chosen.start / scale;
-      est.line.end = chosen.end / scale;
-      if (p == Part::kTorso) {
-        pose.root_rotation =
-            vector_from_rotation(rotation_from_vector(r.state.head<3>()) * rotation_from_vector(pose.root_rotation));
-        pose.root_position += r.state.tail<3>();
-      } else {
-        pose = aim_part(shape, pose, p, r.end - r.start);
+    // The patent's single pass, repeated: after each pass the refined pose is
+    // rendered again and its own centre lines join the candidates, so a part
+    // the match placed a little off is pulled the rest of the way.
+    for (int pass = 0; pass < std::max(1, settings.ekf_passes); ++pass) {
+      if (pass > 0) {
+        Candidate c;
+        c.pose = pose;
+        c.image = render_model(shape, forward_kinematics(shape, pose), work_camera);
+        c.lines = centre_lines(work_mask, c.image);
+        candidates.front() = std::move(c);
       }
+      pose = ekf_pass(pose, candidates, shape, work_camera, scale, settings, out.parts);
     }
   }
   out.refined = pose;

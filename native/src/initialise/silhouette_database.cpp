@@ -210,15 +210,6 @@ BodyPose family_pose(int family, Random& rng) {
   return clamp_to_limits(pose);
 }
 
-// Body -> virtual camera for a view: the body turned by yaw about its up axis,
-// flipped into camera axes (y down, facing the camera = body z toward -z),
-// then tipped by the camera's elevation.
-Eigen::Matrix3d view_rotation(double yaw, double elevation) {
-  const Eigen::Matrix3d flip = Eigen::Vector3d(1, -1, -1).asDiagonal();
-  return Eigen::AngleAxisd(elevation, Eigen::Vector3d::UnitX()).toRotationMatrix() * flip *
-         Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitY()).toRotationMatrix();
-}
-
 CameraModel render_camera() {
   CameraModel c;
   c.name = "database";
@@ -337,6 +328,21 @@ int sad(const uint8_t* a, const uint8_t* b) {
 double sad_to_pixels(int s) { return s / (8.0 * kDescLength); }
 
 }  // namespace
+
+// ---------------------------------------------------------------- views
+
+Eigen::Matrix3d view_rotation(double yaw, double elevation) {
+  // Body -> virtual camera: the body turned by yaw about its up axis, flipped
+  // into camera axes (y down; facing the camera = body z toward -z), then
+  // tipped by the camera's elevation (camera above, looking down).
+  const Eigen::Matrix3d flip = Eigen::Vector3d(1, -1, -1).asDiagonal();
+  return Eigen::AngleAxisd(elevation, Eigen::Vector3d::UnitX()).toRotationMatrix() * flip *
+         Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitY()).toRotationMatrix();
+}
+
+Eigen::Matrix3d DatabaseEntry::body_rotation() const {
+  return view_rotation(view.yaw, view.elevation).transpose() * rotation_from_vector(pose.root_rotation);
+}
 
 // ---------------------------------------------------------------- normalising
 

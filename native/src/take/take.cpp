@@ -3,6 +3,7 @@
 #include <ctime>
 
 #include "kagemusha/acquire/calibration_io.h"
+#include "kagemusha/take/pose_json.h"
 #include "kagemusha/util/errors.h"
 #include "kagemusha/util/json_fields.h"
 #include "kagemusha/version.h"
@@ -74,6 +75,11 @@ TakeFrame frame_from_json(const JsonReader& node) {
   const JsonReader pose = node.at("pose");
   if (!pose.raw().is_null()) {
     if (!pose.raw().is_object()) pose.fail("expected an object or null");
+    try {
+      pose_from_json(pose.raw(), "");
+    } catch (const FormatError& e) {
+      pose.fail("invalid pose (" + e.field() + "): " + std::string(e.what()).substr(std::string(e.what()).rfind(": ") + 2));
+    }
     f.pose = pose.raw();
   }
   const JsonReader q = node.at("quality");
@@ -175,6 +181,11 @@ Take take_from_json(const json& manifest, const std::string& origin) {
   const JsonReader body = root.at("body_model");
   if (!body.raw().is_null()) {
     if (!body.raw().is_object()) body.fail("expected an object or null");
+    try {
+      shape_from_json(body.raw(), "");
+    } catch (const Error& e) {
+      body.fail(std::string("invalid body model: ") + e.what());
+    }
     take.body_model = body.raw();
   }
   const JsonReader frames = root.at("frames");

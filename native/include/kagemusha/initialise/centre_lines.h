@@ -25,7 +25,12 @@ struct CentreLineSettings {
   double min_visible_share = 0.3;
   // ... and this many person pixels in its region.
   int min_pixels = 12;
+  // Person pixels up to this far outside the model join the nearest part.
+  double reach_px = 12.0;
 };
+
+// Each pixel's nearest part of the rendered model (kNoPart beyond reach_px).
+cv::Mat nearest_part_labels(const cv::Mat& labels, double reach_px);
 
 // `mask` and `model` must have the same size.
 std::array<CentreLine, kPartCount> centre_lines(const cv::Mat& mask, const ModelImage& model,

@@ -23,6 +23,10 @@ struct InitialPoseSettings {
   // pixels long (never enlarged; 0: as is).
   int work_person_size = 256;
   bool run_ekf = true;
+  int ekf_passes = 3;          // re-render and re-filter this many times
+  // Matches within this distance of the best (normalised pixels) may be
+  // chosen as the consensus pose of the candidates.
+  double consensus_tolerance = 0.05;
   double pixel_sigma = 2.5;    // centre-line noise, working-resolution pixels
   double rotation_sigma_torso = 0.25, rotation_sigma_limb = 0.45;  // radians
   double translation_sigma_torso = 0.06;  // metres across the view (depth: 4x)
@@ -48,6 +52,8 @@ struct InitialPose {
   double match_distance = 0.0;  // normalised pixels
   double iou_matched = 0.0;     // model silhouette vs the mask, at working size
   double iou_refined = 0.0;
+  double spread_m = 0.0;        // median joint disagreement among the candidates
+  bool truncated = false;       // the silhouette touches the frame's edge (part of the body is outside)
   double confidence = 0.0;      // 0..1, used to choose frames fit for processing
   double seconds_match = 0.0, seconds_ekf = 0.0;
 };
@@ -57,10 +63,21 @@ InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera
                                   const SilhouetteDatabase& database, const InitialPoseSettings& settings = {});
 
 // Place a database entry in a real camera from the query's normalisation:
-// the pelvis on its ray, depth from the silhouette's size, then a few
+// the pelvis on its ray, depth from the silhouette's size, the body turned as
+// the database saw it but at the real camera's elevation above the person
+// (`up`: the world's up direction in camera coordinates), then a few
 // render-and-compare steps on the silhouette's box.
 BodyPose place_entry(const DatabaseEntry& entry, const NormalisedSilhouette& query, const cv::Mat& mask,
-                     const CameraModel& camera, const BodyShape& shape, const SilhouetteDatabase& database);
+                     const CameraModel& camera, const BodyShape& shape, const SilhouetteDatabase& database,
+                     const Eigen::Vector3d& up);
+
+// The world's up direction in camera coordinates: +z of a calibration's
+// world, or straight up for a level camera without one.
+Eigen::Vector3d world_up_in_camera(const CameraModel& camera);
+
+// Rotation (virtual camera -> camera) of a view along `ray` at the real
+// elevation, times the database's view rotation for `yaw`.
+Eigen::Matrix3d view_on_ray(const Eigen::Vector3d& ray, const Eigen::Vector3d& up, double yaw);
 
 // Turn part p (within its joint's limits, keeping its twist) so its bone
 // points along `direction` (camera/reference frame).

@@ -68,10 +68,16 @@ struct DatabaseEntry {
   float pelvis_normalised[2] = {0, 0};
   float extent_m = 0;
   std::array<PartRegion2D, kPartCount> parts{};
+
+  // The pose's own lean and sway (body -> upright body frame), without the view.
+  Eigen::Matrix3d body_rotation() const;
 };
 
+// Body -> virtual camera rotation of a view (yaw 0: facing the camera).
+Eigen::Matrix3d view_rotation(double yaw, double elevation);
+
 struct DatabaseSpec {
-  int poses = 180;              // pose set size; entries = poses x yaws x elevations
+  int poses = 400;              // pose set size; entries = poses x yaws x elevations
   int yaws = 24;                // yaw sweep, 360/yaws apart
   std::vector<double> elevations_deg = {0.0, 15.0, 30.0};
   uint32_t seed = 1;

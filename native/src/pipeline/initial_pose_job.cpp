@@ -1,0 +1,241 @@
+#include "kagemusha/pipeline/initial_pose_job.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdlib>
+
+#include "kagemusha/take/pose_json.h"
+#include "kagemusha/take/take_io.h"
+#include "kagemusha/util/errors.h"
+#include "kagemusha/version.h"
+
+namespace kagemusha {
+namespace fs = std::filesystem;
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+void report(const ProgressCallback& progress, double fraction, const std::string& message) {
+  if (progress && !progress(std::clamp(fraction, 0.0, 1.0), message)) throw Cancelled();
+}
+
+double median(std::vector<double> v) {
+  if (v.empty()) return 0.0;
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2), v.end());
+  return v[v.size() / 2];
+}
+
+// Copy everything of the old take but its manifest into the staging folder.
+void copy_take_payload(const fs::path& from, const fs::path& staging) {
+  for (const auto& entry : fs::directory_iterator(from)) {
+    if (entry.path().filename() == kTakeManifestName) continue;
+    fs::copy(entry.path(), staging / entry.path().filename(),
+             fs::copy_options::recursive | fs::copy_options::overwrite_existing);
+  }
+}
+
+void write_updated_take(const fs::path& source_dir, const fs::path& target_dir, const Take& take) {
+  // Writing over the source itself: the payload is copied from the source
+  // before the swap, so the old take stays intact until the new one is whole.
+  write_take(target_dir, take, [&](const fs::path& staging) { copy_take_payload(source_dir, staging); });
+}
+
+void add_flag(FrameQuality& q, const std::string& flag) {
+  if (std::find(q.flags.begin(), q.flags.end(), flag) == q.flags.end()) q.flags.push_back(flag);
+}
+
+void remove_flag(FrameQuality& q, const std::string& flag) {
+  q.flags.erase(std::remove(q.flags.begin(), q.flags.end(), flag), q.flags.end());
+}
+
+// Height from the floor: a calibrated world has its floor at z = 0. Scaling
+// the whole placed body about the camera centre keeps its image; the scale
+// that puts the lowest point of the body on the floor gives its true size.
+std::optional<double> floor_scale(const BodyShape& shape, const BodyPose& camera_pose, const CameraModel& camera) {
+  const Kinematics kin = forward_kinematics(shape, pose_camera_to_world(camera_pose, camera));
+  double lowest = std::numeric_limits<double>::infinity();
+  for (const Part p : {Part::kLeftFoot, Part::kRightFoot, Part::kLeftShin, Part::kRightShin})
+    lowest = std::min({lowest, kin.parts[index(p)].joint.z(), kin.parts[index(p)].end.z()});
+  const double camera_height = camera.centre_world().z();
+  if (!(camera_height > 0.2) || !(lowest < camera_height - 0.2)) return std::nullopt;
+  return camera_height / (camera_height - lowest);
+}
+
+nlohmann::json pose_record(const InitialPose& r, const BodyPose& world_pose, double confidence) {
+  nlohmann::json pose = pose_to_json(world_pose);
+  pose["confidence"] = confidence;
+  pose["source"] = "silhouette_database+ekf";
+  nlohmann::json parts = nlohmann::json::object();
+  for (int i = 0; i < kPartCount; ++i) parts[part_name(static_cast<Part>(i))] = r.parts[i].observed ? r.parts[i].confidence : 0.0;
+  pose["part_confidence"] = parts;
+  pose["match"] = {{"distance", r.match_distance}, {"family", pose_family_name(r.family)},
+                   {"iou", r.iou_refined}, {"spread_m", r.spread_m}};
+  return pose;
+}
+
+}  // namespace
+
+nlohmann::json InitialPoseJobReport::to_json() const {
+  return {{"frames", frames},
+          {"confident_frames", confident_frames},
+          {"best_frame", best_frame},
+          {"height", height},
+          {"height_source", height_source},
+          {"seconds", seconds},
+          {"median_ms_match", median_ms_match},
+          {"median_ms_ekf", median_ms_ekf}};
+}
+
+fs::path default_database_path() {
+  if (const char* env = std::getenv("KAGEMUSHA_DATABASE"); env && *env) return env;
+  const DatabaseSpec spec;
+  const char* home = std::getenv("HOME");
+  const fs::path base = home && *home ? fs::path(home) / ".cache" / "kagemusha" : fs::temp_directory_path() / "kagemusha";
+  return base / ("silhouettes-" + std::string(kVersion) + "-p" + std::to_string(spec.poses) + "-y" +
+                 std::to_string(spec.yaws) + "-s" + std::to_string(spec.seed) + ".kgsdb");
+}
+
+SilhouetteDatabase load_or_build_database(const fs::path& path, const ProgressCallback& progress) {
+  const fs::path file = path.empty() ? default_database_path() : path;
+  if (fs::exists(file)) return SilhouetteDatabase::load(file);
+  if (!path.empty()) throw FileError("silhouette database '" + path.string() + "' does not exist (build one with ./kagemusha build-db -o FILE)");
+  report(progress, 0.0, "building the silhouette database (once): " + file.string());
+  SilhouetteDatabase db = SilhouetteDatabase::build(DatabaseSpec{}, [&](double f) { report(progress, f, "building the silhouette database"); });
+  fs::create_directories(file.parent_path());
+  db.save(file);
+  return db;
+}
+
+double frame_confidence(const InitialPose& r) {
+  // A silhouette cut by the frame's edge matches the database's whole bodies
+  // only by accident.
+  if (r.truncated) return 0.0;
+  // Calibrated on the Blender ground truth (docs/initial-pose.md): below 0.30
+  // normalised pixels of match distance and 0.10 m of candidate spread the
+  // estimate is usually right; past 0.55 px or 0.20 m it rarely is.
+  const double silhouette = std::clamp(r.iou_refined / 0.8, 0.0, 1.0);
+  const double match = std::clamp((0.55 - r.match_distance) / 0.25, 0.0, 1.0);
+  const double agreement = std::clamp((0.20 - r.spread_m) / 0.10, 0.0, 1.0);
+  return silhouette * match * agreement;
+}
+
+InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const ProgressCallback& progress) {
+  const auto t0 = Clock::now();
+  Take take = read_take(o.take);
+  const CameraModel& camera = take.camera;
+  if (o.stride < 1) throw InputError("stride must be at least 1");
+  if (o.height != 0.0 && !(o.height > 0.5 && o.height < 2.6))
+    throw InputError("height " + std::to_string(o.height) + " m is not a plausible adult height (give metres, e.g. 1.75)");
+  const SilhouetteDatabase db = load_or_build_database(o.database, progress);
+  const BodyShape start_shape = BodyShape::standard_adult(o.height > 0 ? o.height : 1.70);
+
+  struct Estimate {
+    size_t frame;
+    InitialPose pose;
+    double confidence;
+  };
+  std::vector<Estimate> estimates;
+  std::vector<size_t> todo;
+  for (size_t i = 0; i < take.frames.size(); ++i)
+    if (take.frames[i].quality.person_found && !take.frames[i].mask.empty()) todo.push_back(i);
+  if (todo.empty()) throw InputError(o.take.string() + ": no frame of this take has a person mask; run ./kagemusha silhouettes first");
+  std::vector<double> ms_match, ms_ekf;
+  for (size_t k = 0; k < todo.size(); k += static_cast<size_t>(o.stride)) {
+    const size_t i = todo[k];
+    report(progress, 0.05 + 0.9 * static_cast<double>(k) / todo.size(),
+           "initial pose, frame " + std::to_string(take.frames[i].index));
+    const cv::Mat mask = read_mask_png(o.take / take.frames[i].mask);
+    InitialPose r = estimate_initial_pose(mask, camera, start_shape, db, o.settings);
+    ms_match.push_back(r.seconds_match * 1000);
+    ms_ekf.push_back(r.seconds_ekf * 1000);
+    const double c = frame_confidence(r);
+    estimates.push_back({i, std::move(r), c});
+  }
+
+  InitialPoseJobReport rep;
+  // Height: given, or from the floor on confident frames of a calibrated camera.
+  double scale = 1.0;
+  rep.height_source = o.height > 0 ? "given" : "default";
+  if (o.height <= 0 && camera.source == "calibration") {
+    std::vector<double> scales;
+    for (const Estimate& e : estimates)
+      if (e.confidence >= o.confident)
+        if (const auto s = floor_scale(start_shape, e.pose.refined, camera)) scales.push_back(*s);
+    const double s = median(scales);
+    if (scales.size() >= 3 && s * start_shape.height > 1.2 && s * start_shape.height < 2.2) {
+      scale = s;
+      rep.height_source = "floor_plane";
+    } else {
+      take.warnings.push_back("initial pose: could not estimate the person's height from the floor; using 1.70 m");
+    }
+  }
+  const BodyShape shape = start_shape.scaled(scale);
+  rep.height = shape.height;
+
+  double best = -1.0;
+  for (Estimate& e : estimates) {
+    TakeFrame& frame = take.frames[e.frame];
+    // Scaling about the camera centre keeps the image: only depth changes.
+    BodyPose camera_pose = e.pose.refined;
+    camera_pose.root_position *= scale;
+    frame.pose = pose_record(e.pose, pose_camera_to_world(camera_pose, camera), e.confidence);
+    remove_flag(frame.quality, "init_confident");
+    if (e.confidence >= o.confident) {
+      add_flag(frame.quality, "init_confident");
+      rep.confident_frames.push_back(frame.index);
+    }
+    if (e.confidence > best) {
+      best = e.confidence;
+      rep.best_frame = frame.index;
+    }
+  }
+  if (rep.confident_frames.empty())
+    take.warnings.push_back("initial pose: no frame matched the silhouette database confidently; pose a frame by hand in Blender (Kagemusha > Initial pose)");
+  rep.frames = static_cast<int>(estimates.size());
+  rep.median_ms_match = median(ms_match);
+  rep.median_ms_ekf = median(ms_ekf);
+  take.body_model = shape_to_json(shape);
+  take.body_model.value()["height_source"] = rep.height_source;
+
+  TakeStage stage;
+  stage.name = "initial_pose";
+  stage.software_version = kVersion;
+  stage.settings = {{"database", (o.database.empty() ? default_database_path() : o.database).string()},
+                    {"database_entries", db.size()},
+                    {"height", o.height},
+                    {"stride", o.stride},
+                    {"confident", o.confident},
+                    {"candidates", o.settings.candidates},
+                    {"ekf", o.settings.run_ekf},
+                    {"ekf_passes", o.settings.ekf_passes}};
+  rep.seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+  stage.seconds = rep.seconds;
+  stage.finished_utc = utc_now_iso8601();
+  stage.summary = rep.to_json();
+  take.stages.erase(std::remove_if(take.stages.begin(), take.stages.end(),
+                                   [](const TakeStage& s) { return s.name == "initial_pose"; }),
+                    take.stages.end());
+  take.stages.push_back(stage);
+  report(progress, 0.97, "writing the take");
+  write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take);
+  report(progress, 1.0, "initial pose done");
+  return rep;
+}
+
+void set_take_frame_pose(const fs::path& take_dir, int frame_index, const nlohmann::json& pose) {
+  Take take = read_take(take_dir);
+  auto it = std::find_if(take.frames.begin(), take.frames.end(), [&](const TakeFrame& f) { return f.index == frame_index; });
+  if (it == take.frames.end())
+    throw InputError("frame " + std::to_string(frame_index) + " is not in the take (frames " +
+                     std::to_string(take.frame_range.begin) + ".." + std::to_string(take.frame_range.end - 1) + ")");
+  nlohmann::json record = pose_to_json(pose_from_json(pose, "manual pose"));
+  record["confidence"] = 1.0;
+  record["source"] = "manual";
+  it->pose = record;
+  add_flag(it->quality, "init_manual");
+  if (!take.body_model) take.body_model = shape_to_json(BodyShape::standard_adult());
+  write_updated_take(take_dir, take_dir, take);
+}
+
+}  // namespace kagemusha
