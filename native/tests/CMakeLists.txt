@@ -5,6 +5,8 @@ add_executable(kagemusha_tests
   test_video_source.cpp
   test_take.cpp
   test_silhouette.cpp
+  test_body_model.cpp
+  test_initial_pose.cpp
 )
 target_link_libraries(kagemusha_tests PRIVATE kagemusha_core GTest::gtest GTest::gtest_main)
 target_compile_options(kagemusha_tests PRIVATE ${KAGEMUSHA_WARNINGS})

@@ -51,25 +51,47 @@ cv::Mat nearest_part_labels(const cv::Mat& labels, double reach_px) {
 std::array<CentreLine, kPartCount> centre_lines(const cv::Mat& mask, const ModelImage& model,
                                                 const CentreLineSettings& settings) {
   CV_Assert(mask.size() == model.labels.size() && mask.type() == CV_8U);
-  // Person pixels outside the model are given to the nearest model part:
-  // where the model is a little off, the limb's pixels still reach its
-  // region and pull the line toward the limb (the EKF then follows).
+  // Each part's region is its whole projected hull, whatever lies in front of
+  // it: when the model is right the person's pixels inside it are the whole
+  // part and their axis is unbiased. Person pixels outside the model are
+  // given to the nearest part, so a part the model placed a little off is
+  // pulled toward the limb.
   const cv::Mat owner = nearest_part_labels(model.labels, settings.reach_px);
   std::array<Moments, kPartCount> parts;
+  cv::Mat hull_mask(mask.size(), CV_8U, cv::Scalar(0));
+  for (int i = 0; i < kPartCount; ++i) {
+    const ProjectedPart& pp = model.parts[i];
+    if (!pp.in_view || pp.hull.size() < 3) continue;
+    std::vector<cv::Point> poly;
+    for (const cv::Point2f& q : pp.hull) poly.emplace_back(cvRound(q.x * 16), cvRound(q.y * 16));
+    const cv::Rect box = cv::boundingRect(pp.hull) & cv::Rect(0, 0, mask.cols, mask.rows);
+    if (box.area() == 0) continue;
+    hull_mask(box).setTo(0);
+    cv::fillConvexPoly(hull_mask, poly, cv::Scalar(255), cv::LINE_8, 4);
+    for (int r = box.y; r < box.y + box.height; ++r) {
+      const uint8_t* h = hull_mask.ptr<uint8_t>(r);
+      const uint8_t* m = mask.ptr<uint8_t>(r);
+      for (int c = box.x; c < box.x + box.width; ++c) {
+        if (!h[c]) continue;
+        ++parts[i].region_pixels;
+        if (m[c]) parts[i].points.emplace_back(c, r);
+      }
+    }
+  }
   for (int r = 0; r < mask.rows; ++r) {
     const uint8_t* m = mask.ptr<uint8_t>(r);
     const uint8_t* l = model.labels.ptr<uint8_t>(r);
     const uint8_t* o = owner.ptr<uint8_t>(r);
-    for (int c = 0; c < mask.cols; ++c) {
-      if (l[c] != kNoPart) ++parts[l[c]].region_pixels;
-      if (m[c] && o[c] != kNoPart) parts[o[c]].points.emplace_back(c, r);
-    }
+    for (int c = 0; c < mask.cols; ++c)
+      if (m[c] && l[c] == kNoPart && o[c] != kNoPart) parts[o[c]].points.emplace_back(c, r);
   }
   std::array<CentreLine, kPartCount> lines{};
   for (int i = 0; i < kPartCount; ++i) {
     const ProjectedPart& pp = model.parts[i];
     const Moments& mo = parts[i];
-    const double visible_share = pp.area_px > 0 ? pp.visible_px / pp.area_px : 0.0;
+    // Only the part's own stretch of the silhouette's edge says where it is; a
+    // forearm in front of the torso or behind it has none.
+    const double visible_share = pp.exposed_outline;
     const int n = static_cast<int>(mo.points.size());
     if (!pp.in_view || visible_share < settings.min_visible_share || n < settings.min_pixels) continue;
     Eigen::Vector2d mean = Eigen::Vector2d::Zero();
@@ -99,7 +121,7 @@ std::array<CentreLine, kPartCount> centre_lines(const cv::Mat& mask, const Model
     const double fill = static_cast<double>(n) / std::max(1, mo.region_pixels);
     const double l1 = eig.eigenvalues()[1], l0 = std::max(0.0, eig.eigenvalues()[0]);
     const double elongation = l1 > 0 ? 1.0 - std::sqrt(l0 / l1) : 0.0;
-    line.confidence = std::clamp(fill * std::min(1.0, visible_share / 0.8) * (0.3 + 0.7 * elongation), 0.0, 1.0);
+    line.confidence = std::clamp(fill * std::min(1.0, visible_share / 0.7) * (0.3 + 0.7 * elongation), 0.0, 1.0);
     line.valid = hi - lo > 2.0;
   }
   return lines;

@@ -213,7 +213,7 @@ BodyPose place_entry(const DatabaseEntry& entry, const NormalisedSilhouette& que
   const Eigen::Vector2d target_centre(target.x + target.width / 2.0, target.y + target.height / 2.0);
   // Render and compare: match the box's size (depth) and centre (ray).
   for (int it = 0; it < 3; ++it) {
-    const ModelImage image = render_model(shape, forward_kinematics(shape, pose), frame_camera);
+    const ModelImage image = render_model(shape, forward_kinematics(shape, pose), frame_camera, false);
     const cv::Rect box = mask_box(image.mask());
     if (box.area() == 0) break;
     const double ratio = double(std::max(box.width, box.height)) / std::max(target.width, target.height);
@@ -334,7 +334,7 @@ InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera
     }
   }
   out.refined = pose;
-  out.iou_refined = mask_iou(render_model(shape, forward_kinematics(shape, pose), work_camera).mask(), work_mask);
+  out.iou_refined = mask_iou(render_model(shape, forward_kinematics(shape, pose), work_camera, false).mask(), work_mask);
   out.seconds_ekf = seconds_since(t1);
   out.confidence = std::clamp(out.iou_refined, 0.0, 1.0);
   return out;

@@ -229,7 +229,7 @@ DatabaseEntry render_entry(const BodyShape& shape, const BodyPose& body_pose, co
   e.pose.root_position = Eigen::Vector3d(0, 0, spec.camera_distance);
   const Kinematics kin = forward_kinematics(shape, e.pose);
   const CameraModel camera = render_camera();
-  const ModelImage image = render_model(shape, kin, camera);
+  const ModelImage image = render_model(shape, kin, camera, false);
   const NormalisedSilhouette norm = normalise_silhouette(image.mask());
   const auto descriptor = silhouette_descriptor(norm.mask);
   std::memcpy(descriptor_out, descriptor.data(), kDescLength);

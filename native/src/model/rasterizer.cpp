@@ -1,6 +1,7 @@
 #include "kagemusha/model/rasterizer.h"
 
 #include <algorithm>
+#include <cmath>
 #include <numeric>
 #include <vector>
 
@@ -37,6 +38,32 @@ const std::array<std::vector<Eigen::Vector3d>, kPartCount>& samples_for(const Bo
   return cached;
 }
 
+// Walk each part's outline in about 1-pixel steps and count the steps that
+// fall outside all other parts' hulls.
+void measure_exposed_outlines(ModelImage& image) {
+  for (int i = 0; i < kPartCount; ++i) {
+    ProjectedPart& pp = image.parts[i];
+    if (!pp.in_view || pp.hull.size() < 3) continue;
+    int total = 0, exposed = 0;
+    for (size_t k = 0; k < pp.hull.size(); ++k) {
+      const cv::Point2f a = pp.hull[k], b = pp.hull[(k + 1) % pp.hull.size()];
+      const int steps = std::max(1, static_cast<int>(std::ceil(cv::norm(b - a))));
+      for (int s = 0; s < steps; ++s) {
+        const cv::Point2f q = a + (b - a) * (static_cast<float>(s) / steps);
+        bool inside_other = false;
+        for (int j = 0; j < kPartCount && !inside_other; ++j) {
+          const ProjectedPart& other = image.parts[j];
+          if (j == i || !other.in_view || other.hull.size() < 3) continue;
+          inside_other = cv::pointPolygonTest(other.hull, q, false) > 0;
+        }
+        ++total;
+        exposed += !inside_other;
+      }
+    }
+    pp.exposed_outline = total ? static_cast<double>(exposed) / total : 0.0;
+  }
+}
+
 }  // namespace
 
 cv::Mat ModelImage::mask() const {
@@ -45,7 +72,8 @@ cv::Mat ModelImage::mask() const {
   return m;
 }
 
-ModelImage render_model(const BodyShape& shape, const Kinematics& kin, const CameraModel& camera) {
+ModelImage render_model(const BodyShape& shape, const Kinematics& kin, const CameraModel& camera,
+                        bool measure_outlines) {
   ModelImage out;
   out.labels = cv::Mat(camera.height, camera.width, CV_8U, cv::Scalar(kNoPart));
   const auto& samples = samples_for(shape);
@@ -88,7 +116,12 @@ ModelImage render_model(const BodyShape& shape, const Kinematics& kin, const Cam
     const uint8_t* row = out.labels.ptr<uint8_t>(r);
     for (int c = 0; c < out.labels.cols; ++c) ++counts[row[c]];
   }
-  for (int i = 0; i < kPartCount; ++i) out.parts[i].visible_px = counts[i];
+  for (int i = 0; i < kPartCount; ++i) {
+    out.parts[i].visible_px = counts[i];
+    for (const cv::Point& q : hulls[i])
+      out.parts[i].hull.emplace_back(q.x / float(1 << kSubpixel), q.y / float(1 << kSubpixel));
+  }
+  if (measure_outlines) measure_exposed_outlines(out);
   return out;
 }
 

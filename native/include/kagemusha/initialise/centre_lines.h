@@ -20,8 +20,8 @@ struct CentreLine {
 };
 
 struct CentreLineSettings {
-  // A part must keep this share of its projected area in front of nearer
-  // parts (a forearm behind the torso has none) ...
+  // A part must form at least this share of its outline on the body's
+  // silhouette edge (a forearm in front of or behind the torso forms none) ...
   double min_visible_share = 0.3;
   // ... and this many person pixels in its region.
   int min_pixels = 12;

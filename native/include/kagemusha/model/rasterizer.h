@@ -5,6 +5,7 @@
 // label. Used to build the silhouette database (thousands of renders) and to
 // lay the matched pose's part regions over a frame.
 #include <array>
+#include <vector>
 
 #include <opencv2/core.hpp>
 
@@ -22,6 +23,10 @@ struct ProjectedPart {
   double depth = 0.0;              // mean camera depth of the bone, metres
   double area_px = 0.0;            // area of the part's whole hull
   double visible_px = 0.0;         // pixels where it is the nearest part
+  std::vector<cv::Point2f> hull;   // the part's whole outline (convex), pixels
+  // Share of the outline that lies outside every other part: where the part
+  // itself forms the body's silhouette edge (and so can be seen in a mask).
+  double exposed_outline = 0.0;
 };
 
 struct ModelImage {
@@ -32,7 +37,9 @@ struct ModelImage {
 
 // Render the model posed by `kin` (reference-frame coordinates, as seen by
 // `camera`: x_cam = R x + t) into an image of the camera's size.
-ModelImage render_model(const BodyShape& shape, const Kinematics& kin, const CameraModel& camera);
+// `measure_outlines` fills ProjectedPart::exposed_outline (costs a little).
+ModelImage render_model(const BodyShape& shape, const Kinematics& kin, const CameraModel& camera,
+                        bool measure_outlines = true);
 
 // Intersection over union of two 0/non-zero masks of the same size.
 double mask_iou(const cv::Mat& a, const cv::Mat& b);
