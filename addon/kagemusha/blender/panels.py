@@ -39,4 +39,23 @@ class KAGEMUSHA_PT_build_info(_KagemushaSidebar, bpy.types.Panel):
         column.label(text=f"file: {status.location}")
 
 
-CLASSES = (KAGEMUSHA_PT_main, KAGEMUSHA_PT_build_info)
+class KAGEMUSHA_PT_initial_pose(_KagemushaSidebar, bpy.types.Panel):
+    bl_idname = "KAGEMUSHA_PT_initial_pose"
+    bl_label = "Initial Pose"
+    bl_parent_id = KAGEMUSHA_PT_main.bl_idname
+
+    @classmethod
+    def poll(cls, context):
+        status = native_loader.current_status()
+        return status is not None and status.ok
+
+    def draw(self, context):
+        layout = self.layout
+        layout.prop(context.scene.kagemusha, "take_dir")
+        column = layout.column(align=True)
+        column.operator("kagemusha.add_body_model", icon="ARMATURE_DATA")
+        column.operator("kagemusha.use_initial_pose", icon="CHECKMARK")
+        layout.label(text="Pose the body model over the video, then use it.", icon="INFO")
+
+
+CLASSES = (KAGEMUSHA_PT_main, KAGEMUSHA_PT_build_info, KAGEMUSHA_PT_initial_pose)

@@ -1,0 +1,199 @@
+"""Manual initial pose (the patent: the user may fit the model by hand).
+
+1. "Add Body Model" builds an armature of the take's body model at the current
+   frame (posed from the take when it has a pose there) and a camera that
+   sees what the source camera saw, with the video behind it.
+2. The user poses the armature over the video.
+3. "Use as Initial Pose" writes the armature's pose into the take for this
+   frame; the tracker starts from it.
+The pose maths is in core.rig (tested without Blender).
+"""
+import os
+
+import bpy
+import numpy as np
+from mathutils import Matrix, Vector
+
+from ..core import native_loader, rig
+
+ARMATURE_NAME = "KagemushaBody"
+CAMERA_NAME = "KagemushaSourceCamera"
+
+
+def _native(operator):
+    status = native_loader.current_status()
+    if status is None or not status.ok:
+        operator.report({"ERROR"}, "Kagemusha: the native module is not loaded (see the Kagemusha panel)")
+        return None
+    import kagemusha_native  # loaded (and put on sys.path) by native_loader
+
+    return kagemusha_native
+
+
+def _take_dir(context):
+    return bpy.path.abspath(context.scene.kagemusha.take_dir).rstrip("/\\")
+
+
+def _read_take(operator, native, context):
+    take = _take_dir(context)
+    if not take or not os.path.isfile(os.path.join(take, "take.json")):
+        operator.report({"ERROR"}, f"Kagemusha: '{take}' is not a take folder (set Take Folder in the panel)")
+        return None, None
+    try:
+        return take, native.read_take(take)
+    except native.Error as exc:
+        operator.report({"ERROR"}, f"Kagemusha: {exc}")
+        return None, None
+
+
+def _bone_axes(armature):
+    return {b.name: np.array(b.matrix_local.to_3x3()) for b in armature.data.bones}
+
+
+def _frame_record(manifest, frame):
+    return next((f for f in manifest["frames"] if f["index"] == frame), None)
+
+
+def build_armature(context, native, manifest):
+    """Armature of the take's body model at rest, replacing an earlier one."""
+    old = bpy.data.objects.get(ARMATURE_NAME)
+    if old is not None:
+        bpy.data.objects.remove(old, do_unlink=True)
+    data = bpy.data.armatures.new(ARMATURE_NAME)
+    obj = bpy.data.objects.new(ARMATURE_NAME, data)
+    context.scene.collection.objects.link(obj)
+    bones = rig.rest_bones_in_blender(native.body_rest_bones(manifest.get("body_model")))
+    view_layer = context.view_layer
+    previous_active = view_layer.objects.active
+    view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    made = {}
+    for b in bones:
+        eb = data.edit_bones.new(b["name"])
+        eb.head, eb.tail = Vector(b["head"]), Vector(b["tail"])
+        if b["parent"]:
+            eb.parent = made[b["parent"]]
+        made[b["name"]] = eb
+    bpy.ops.object.mode_set(mode="OBJECT")
+    view_layer.objects.active = previous_active or obj
+    for pb in obj.pose.bones:
+        pb.rotation_mode = "QUATERNION"
+    return obj
+
+
+def apply_pose(obj, manifest, pose):
+    axes = _bone_axes(obj)
+    head = np.array(obj.data.bones["torso"].head_local)
+    transforms = rig.pose_to_bone_transforms(pose, axes, head, rig.blender_from_take_world(manifest))
+    for name, (rotation, location) in transforms.items():
+        pb = obj.pose.bones[name]
+        pb.rotation_quaternion = Matrix(rotation.tolist()).to_quaternion()
+        if location is not None:
+            pb.location = Vector(location.tolist())
+
+
+def read_pose(obj, manifest):
+    axes = _bone_axes(obj)
+    head = np.array(obj.data.bones["torso"].head_local)
+    transforms = {pb.name: (np.array(pb.rotation_quaternion.to_matrix()), np.array(pb.location))
+                  for pb in obj.pose.bones}
+    return rig.bone_transforms_to_pose(transforms, axes, head, rig.blender_from_take_world(manifest))
+
+
+def build_source_camera(context, manifest):
+    """A Blender camera with the take camera's intrinsics and pose (distortion is left out)."""
+    cam = manifest["camera"]
+    width, height = cam["image_size"]
+    K = np.array(cam["K"], float)
+    R, t = np.array(cam["R"], float), np.array(cam["t"], float)
+    world = rig.blender_from_take_world(manifest)
+    data = bpy.data.cameras.get(CAMERA_NAME) or bpy.data.cameras.new(CAMERA_NAME)
+    obj = bpy.data.objects.get(CAMERA_NAME) or bpy.data.objects.new(CAMERA_NAME, data)
+    if obj.name not in context.scene.collection.objects:
+        context.scene.collection.objects.link(obj)
+    data.sensor_fit = "HORIZONTAL"
+    data.sensor_width = 36.0
+    data.lens = K[0, 0] / width * data.sensor_width
+    # Principal point offset, in units of the larger image side.
+    data.shift_x = -(K[0, 2] - (width - 1) / 2) / max(width, height)
+    data.shift_y = (K[1, 2] - (height - 1) / 2) / max(width, height)
+    # OpenCV camera (x right, y down, z forward) -> Blender camera (x right, y up, -z forward).
+    cam_to_world = world @ R.T @ np.diag([1.0, -1.0, -1.0])
+    centre = world @ (-R.T @ t)
+    m = Matrix(np.vstack([np.hstack([cam_to_world, centre[:, None]]), [0, 0, 0, 1]]).tolist())
+    obj.matrix_world = m
+    scene = context.scene
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.camera = obj
+    video = manifest["source"]["path"]
+    if os.path.isfile(video):
+        clip = bpy.data.movieclips.load(video, check_existing=True)
+        data.show_background_images = True
+        bg = data.background_images[0] if data.background_images else data.background_images.new()
+        bg.source = "MOVIE_CLIP"
+        bg.clip = clip
+        # Clip frame 1 is source frame 0.
+        bg.clip_user.frame_current = scene.frame_current + 1
+    return obj
+
+
+class KAGEMUSHA_OT_add_body_model(bpy.types.Operator):
+    bl_idname = "kagemusha.add_body_model"
+    bl_label = "Add Body Model"
+    bl_description = ("Add the take's body model as an armature at the current frame (posed from the take "
+                      "if it has a pose there) and the source camera with the video behind it")
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        native = _native(self)
+        if native is None:
+            return {"CANCELLED"}
+        take, manifest = _read_take(self, native, context)
+        if manifest is None:
+            return {"CANCELLED"}
+        scene = context.scene
+        scene.frame_start, scene.frame_end = manifest["frame_range"]["begin"], manifest["frame_range"]["end"] - 1
+        if not scene.frame_start <= scene.frame_current <= scene.frame_end:
+            scene.frame_set(scene.frame_start)
+        obj = build_armature(context, native, manifest)
+        record = _frame_record(manifest, scene.frame_current)
+        if record and record["pose"]:
+            apply_pose(obj, manifest, record["pose"])
+            what = f"posed from the take ({record['pose'].get('source', 'unknown')})"
+        else:
+            what = "at rest: pose it over the video"
+        build_source_camera(context, manifest)
+        self.report({"INFO"}, f"Kagemusha: body model for frame {scene.frame_current}, {what}")
+        return {"FINISHED"}
+
+
+class KAGEMUSHA_OT_use_initial_pose(bpy.types.Operator):
+    bl_idname = "kagemusha.use_initial_pose"
+    bl_label = "Use as Initial Pose"
+    bl_description = "Store the body model's pose as this frame's initial pose in the take (flag init_manual)"
+    bl_options = {"REGISTER"}
+
+    @classmethod
+    def poll(cls, context):
+        return bpy.data.objects.get(ARMATURE_NAME) is not None
+
+    def execute(self, context):
+        native = _native(self)
+        if native is None:
+            return {"CANCELLED"}
+        take, manifest = _read_take(self, native, context)
+        if manifest is None:
+            return {"CANCELLED"}
+        obj = bpy.data.objects[ARMATURE_NAME]
+        pose = read_pose(obj, manifest)
+        frame = context.scene.frame_current
+        try:
+            native.set_take_frame_pose(take, frame, pose)
+        except native.Error as exc:
+            self.report({"ERROR"}, f"Kagemusha: {exc}")
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Kagemusha: frame {frame} now starts from your pose ({take})")
+        return {"FINISHED"}
+
+
+CLASSES = (KAGEMUSHA_OT_add_body_model, KAGEMUSHA_OT_use_initial_pose)
