@@ -35,7 +35,7 @@ Take small_take(int frames) {
     f.quality.mask_area = 0.1;
     f.quality.mask_confidence = 0.9;
     if (i == 1) f.quality.flags.push_back("second_person");
-    if (i == 2) f.pose = nlohmann::json{{"root_position", {0, 0, 3}}};
+    if (i == 2) f.pose = nlohmann::json{{"root_position", {0, 0, 3}}, {"root_rotation", {0, 0, 0}}};
     t.frames.push_back(f);
   }
   return t;
@@ -90,6 +90,19 @@ TEST(Take, ValidationNamesTheFieldAndTheProblem) {
   } catch (const FormatError& e) {
     EXPECT_EQ(e.field(), "camera.K");
   }
+  // Poses and the body model are checked against their schema too.
+  j = take_to_json(small_take(2));
+  j["frames"][0]["pose"] = {{"root_position", {0, 0, 3}}, {"root_rotation", {0, 0, 0}}, {"joints", {{"wing", {0, 0, 0}}}}};
+  try {
+    take_from_json(j, "take.json");
+    FAIL();
+  } catch (const FormatError& e) {
+    EXPECT_EQ(e.field(), "frames[0].pose");
+    EXPECT_NE(std::string(e.what()).find("wing"), std::string::npos) << e.what();
+  }
+  j = take_to_json(small_take(2));
+  j["body_model"] = {{"height", "tall"}};
+  EXPECT_THROW(take_from_json(j, "take.json"), FormatError);
 }
 
 TEST(Take, MissingAndCorruptFilesAreReported) {
