@@ -40,12 +40,15 @@ addon: build
 demo: build
 ifeq ($(VIDEO),)
 	bench/groundtruth --actor procedural --frames 0:48 --fps 24 --size 640x360 --cameras 1 -o $(DEMO_DIR)/input
-	./kagemusha silhouettes $(DEMO_DIR)/input/cam1.mp4 -o $(DEMO_DIR)/take
+	./kagemusha silhouettes $(DEMO_DIR)/input/cam1.mp4 -o $(DEMO_DIR)/take \
+	  --calib $(DEMO_DIR)/input/calibration.json --camera cam1
 else
 	./kagemusha silhouettes "$(VIDEO)" -o $(DEMO_DIR)/take
 endif
+	./kagemusha init $(DEMO_DIR)/take
 	./kagemusha info $(DEMO_DIR)/take
-	@echo "demo: contact sheet at $(DEMO_DIR)/take/contact_sheet.png"
+	$(PYTHON) bench/init_overlays $(DEMO_DIR)/take -o $(DEMO_DIR)/initial_pose.png
+	@echo "demo: contact sheet at $(DEMO_DIR)/take/contact_sheet.png, initial poses at $(DEMO_DIR)/initial_pose.png"
 
 clean:
 	rm -rf $(BUILD)
