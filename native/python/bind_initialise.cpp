@@ -82,19 +82,9 @@ py::dict initial_pose_dict(const InitialPose& r, const BodyShape& shape, const C
   d["confidence"] = r.confidence;
   d["spread_m"] = r.spread_m;
   d["truncated"] = r.truncated;
-  d["frame_confidence"] = frame_confidence(r);
   d["seconds_match"] = r.seconds_match;
   d["seconds_ekf"] = r.seconds_ekf;
   return d;
-}
-
-ProgressCallback python_progress(const std::function<bool(double, const std::string&)>& progress) {
-  if (!progress) return {};
-  return [&progress](double f, const std::string& msg) {
-    py::gil_scoped_acquire acquire;
-    py::object r = py::cast(progress(f, msg));
-    return r.is_none() ? true : r.cast<bool>();
-  };
 }
 
 }  // namespace
@@ -105,7 +95,7 @@ void bind_initialise(py::module_& m) {
   m.def(
       "load_database",
       [](const std::string& path, std::function<bool(double, const std::string&)> progress) {
-        const ProgressCallback callback = python_progress(progress);
+        const ProgressCallback callback = python::python_progress(progress);
         py::gil_scoped_release release;
         return load_or_build_database(path, callback);
       },
@@ -123,7 +113,7 @@ void bind_initialise(py::module_& m) {
         o.stride = stride;
         o.confident = confident;
         o.settings.run_ekf = run_ekf;
-        const ProgressCallback callback = python_progress(progress);
+        const ProgressCallback callback = python::python_progress(progress);
         InitialPoseJobReport report;
         {
           py::gil_scoped_release release;

@@ -1,9 +1,14 @@
 #pragma once
 // Conversions between the core's types and Python objects.
+#include <functional>
+#include <string>
+
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
+
+#include "kagemusha/pipeline/progress.h"
 
 namespace kagemusha::python {
 
@@ -13,5 +18,10 @@ nlohmann::json python_to_json(const pybind11::handle& value);
 // 8-bit images: HxW (grey) or HxWx3 (BGR), always copied.
 pybind11::array_t<uint8_t> mat_to_array(const cv::Mat& mat);
 cv::Mat array_to_mat(const pybind11::array_t<uint8_t, pybind11::array::c_style | pybind11::array::forcecast>& array);
+
+// A job's progress callback that calls a Python callable (taking the GIL for
+// the call; a None result means "go on"). `progress` must outlive the job.
+using PythonProgress = std::function<bool(double, const std::string&)>;
+ProgressCallback python_progress(const PythonProgress& progress);
 
 }  // namespace kagemusha::python

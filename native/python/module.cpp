@@ -168,14 +168,7 @@ void bind_silhouettes(py::module_& m) {
         const SilhouetteJobOptions o = silhouette_options(video, output, frames, clean_plate, mattes, calibration,
                                                           camera, mode, work_long_side, refine_boundary,
                                                           segmenter_model, key_frames, min_difference);
-        ProgressCallback callback;
-        if (progress) {
-          callback = [&progress](double f, const std::string& msg) {
-            py::gil_scoped_acquire acquire;
-            py::object r = py::cast(progress(f, msg));
-            return r.is_none() ? true : r.cast<bool>();
-          };
-        }
+        const ProgressCallback callback = python::python_progress(progress);
         SilhouetteJobReport report;
         {
           py::gil_scoped_release release;

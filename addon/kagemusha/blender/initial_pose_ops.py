@@ -46,6 +46,15 @@ def _read_take(operator, native, context):
         return None, None
 
 
+def _native_and_take(operator, context):
+    """(native module, take folder, manifest); manifest None after reporting why."""
+    native = _native(operator)
+    if native is None:
+        return None, None, None
+    take, manifest = _read_take(operator, native, context)
+    return native, take, manifest
+
+
 def _bone_axes(armature):
     return {b.name: np.array(b.matrix_local.to_3x3()) for b in armature.data.bones}
 
@@ -145,10 +154,7 @@ class KAGEMUSHA_OT_add_body_model(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        native = _native(self)
-        if native is None:
-            return {"CANCELLED"}
-        take, manifest = _read_take(self, native, context)
+        native, take, manifest = _native_and_take(self, context)
         if manifest is None:
             return {"CANCELLED"}
         scene = context.scene
@@ -178,10 +184,7 @@ class KAGEMUSHA_OT_use_initial_pose(bpy.types.Operator):
         return bpy.data.objects.get(ARMATURE_NAME) is not None
 
     def execute(self, context):
-        native = _native(self)
-        if native is None:
-            return {"CANCELLED"}
-        take, manifest = _read_take(self, native, context)
+        native, take, manifest = _native_and_take(self, context)
         if manifest is None:
             return {"CANCELLED"}
         obj = bpy.data.objects[ARMATURE_NAME]

@@ -1,7 +1,6 @@
 #include "kagemusha/initialise/initial_pose.h"
 
 #include <algorithm>
-#include <chrono>
 #include <limits>
 #include <cmath>
 
@@ -10,15 +9,10 @@
 
 #include "kagemusha/model/rasterizer.h"
 #include "kagemusha/util/errors.h"
+#include "kagemusha/util/timing.h"
 
 namespace kagemusha {
 namespace {
-
-using Clock = std::chrono::steady_clock;
-
-double seconds_since(Clock::time_point t0) {
-  return std::chrono::duration<double>(Clock::now() - t0).count();
-}
 
 cv::Rect mask_box(const cv::Mat& mask) { return cv::boundingRect(mask); }
 
@@ -152,6 +146,19 @@ BodyPose ekf_pass(BodyPose pose, const std::vector<Candidate>& candidates, const
 }
 
 }  // namespace
+
+double frame_confidence(const InitialPose& r) {
+  // A silhouette cut by the frame's edge matches the database's whole bodies
+  // only by accident.
+  if (r.truncated) return 0.0;
+  // Calibrated on the Blender ground truth (docs/initial-pose.md): below 0.30
+  // normalised pixels of match distance and 0.10 m of candidate spread the
+  // estimate is usually right; past 0.55 px or 0.20 m it rarely is.
+  const double silhouette = std::clamp(r.iou_refined / 0.8, 0.0, 1.0);
+  const double match = std::clamp((0.55 - r.match_distance) / 0.25, 0.0, 1.0);
+  const double agreement = std::clamp((0.20 - r.spread_m) / 0.10, 0.0, 1.0);
+  return silhouette * match * agreement;
+}
 
 CameraModel camera_frame_of(const CameraModel& camera) {
   CameraModel c = camera;
@@ -290,9 +297,6 @@ InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera
                   person.y + person.height >= mask.rows - 1;
   const NormalisedSilhouette query = normalise_silhouette(work_mask);
   out.matches = database.query(silhouette_descriptor(query.mask), settings.candidates);
-  out.entry = out.matches.front().entry;
-  out.family = database.entry(static_cast<size_t>(out.entry)).family;
-  out.match_distance = out.matches.front().distance;
 
   std::vector<Candidate> candidates;
   for (const DatabaseMatch& m : out.matches) {
@@ -336,7 +340,7 @@ InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera
   out.refined = pose;
   out.iou_refined = mask_iou(render_model(shape, forward_kinematics(shape, pose), work_camera, false).mask(), work_mask);
   out.seconds_ekf = seconds_since(t1);
-  out.confidence = std::clamp(out.iou_refined, 0.0, 1.0);
+  out.confidence = frame_confidence(out);
   return out;
 }
 

@@ -123,20 +123,25 @@ BodyShape BodyShape::standard_adult(double height) {
     set(p, 0.12, 0.025, 0.020, 0.8, 0.03, 0.012, Eigen::Vector3d(0, -0.30, 0.95));
 
   s.joint_offset.fill(Eigen::Vector3d::Zero());
-  s.joint_offset[index(Part::kHead)] = {0, 0.32 * H, 0};
   s.joint_offset[index(Part::kLeftUpperArm)] = {0.100 * H, 0.305 * H, 0};
   s.joint_offset[index(Part::kRightUpperArm)] = {-0.100 * H, 0.305 * H, 0};
   s.joint_offset[index(Part::kLeftThigh)] = {0.058 * H, 0, 0};
   s.joint_offset[index(Part::kRightThigh)] = {-0.058 * H, 0, 0};
-  // Below the first level a joint sits at the far end of its parent's bone.
+  s.attach_joints_to_bones();
+  return s;
+}
+
+void BodyShape::attach_joints_to_bones() {
+  // The head sits on the torso's top; below the first level a joint sits at
+  // the far end of its parent's bone.
+  joint_offset[index(Part::kHead)] = {0, parts[index(Part::kTorso)].length, 0};
   for (int i = 0; i < kPartCount; ++i) {
     const Part p = static_cast<Part>(i);
     if (chain_level(p) >= 2) {
       const Part q = parent_of(p);
-      s.joint_offset[i] = s.rest_direction[index(q)] * s.parts[index(q)].length;
+      joint_offset[i] = rest_direction[index(q)] * parts[index(q)].length;
     }
   }
-  return s;
 }
 
 BodyShape BodyShape::scaled(double factor) const {

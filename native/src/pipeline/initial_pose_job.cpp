@@ -1,24 +1,18 @@
 #include "kagemusha/pipeline/initial_pose_job.h"
 
 #include <algorithm>
-#include <chrono>
 #include <cmath>
 #include <cstdlib>
 
 #include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/util/errors.h"
+#include "kagemusha/util/timing.h"
 #include "kagemusha/version.h"
 
 namespace kagemusha {
 namespace fs = std::filesystem;
 namespace {
-
-using Clock = std::chrono::steady_clock;
-
-void report(const ProgressCallback& progress, double fraction, const std::string& message) {
-  if (progress && !progress(std::clamp(fraction, 0.0, 1.0), message)) throw Cancelled();
-}
 
 double median(std::vector<double> v) {
   if (v.empty()) return 0.0;
@@ -100,24 +94,11 @@ SilhouetteDatabase load_or_build_database(const fs::path& path, const ProgressCa
   const fs::path file = path.empty() ? default_database_path() : path;
   if (fs::exists(file)) return SilhouetteDatabase::load(file);
   if (!path.empty()) throw FileError("silhouette database '" + path.string() + "' does not exist (build one with ./kagemusha build-db -o FILE)");
-  report(progress, 0.0, "building the silhouette database (once): " + file.string());
-  SilhouetteDatabase db = SilhouetteDatabase::build(DatabaseSpec{}, [&](double f) { report(progress, f, "building the silhouette database"); });
+  report_progress(progress, 0.0, "building the silhouette database (once): " + file.string());
+  SilhouetteDatabase db = SilhouetteDatabase::build(DatabaseSpec{}, [&](double f) { report_progress(progress, f, "building the silhouette database"); });
   fs::create_directories(file.parent_path());
   db.save(file);
   return db;
-}
-
-double frame_confidence(const InitialPose& r) {
-  // A silhouette cut by the frame's edge matches the database's whole bodies
-  // only by accident.
-  if (r.truncated) return 0.0;
-  // Calibrated on the Blender ground truth (docs/initial-pose.md): below 0.30
-  // normalised pixels of match distance and 0.10 m of candidate spread the
-  // estimate is usually right; past 0.55 px or 0.20 m it rarely is.
-  const double silhouette = std::clamp(r.iou_refined / 0.8, 0.0, 1.0);
-  const double match = std::clamp((0.55 - r.match_distance) / 0.25, 0.0, 1.0);
-  const double agreement = std::clamp((0.20 - r.spread_m) / 0.10, 0.0, 1.0);
-  return silhouette * match * agreement;
 }
 
 InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const ProgressCallback& progress) {
@@ -133,7 +114,6 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
   struct Estimate {
     size_t frame;
     InitialPose pose;
-    double confidence;
   };
   std::vector<Estimate> estimates;
   std::vector<size_t> todo;
@@ -143,14 +123,13 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
   std::vector<double> ms_match, ms_ekf;
   for (size_t k = 0; k < todo.size(); k += static_cast<size_t>(o.stride)) {
     const size_t i = todo[k];
-    report(progress, 0.05 + 0.9 * static_cast<double>(k) / todo.size(),
+    report_progress(progress, 0.05 + 0.9 * static_cast<double>(k) / todo.size(),
            "initial pose, frame " + std::to_string(take.frames[i].index));
     const cv::Mat mask = read_mask_png(o.take / take.frames[i].mask);
     InitialPose r = estimate_initial_pose(mask, camera, start_shape, db, o.settings);
     ms_match.push_back(r.seconds_match * 1000);
     ms_ekf.push_back(r.seconds_ekf * 1000);
-    const double c = frame_confidence(r);
-    estimates.push_back({i, std::move(r), c});
+    estimates.push_back({i, std::move(r)});
   }
 
   InitialPoseJobReport rep;
@@ -160,7 +139,7 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
   if (o.height <= 0 && camera.source == "calibration") {
     std::vector<double> scales;
     for (const Estimate& e : estimates)
-      if (e.confidence >= o.confident)
+      if (e.pose.confidence >= o.confident)
         if (const auto s = floor_scale(start_shape, e.pose.refined, camera)) scales.push_back(*s);
     const double s = median(scales);
     if (scales.size() >= 3 && s * start_shape.height > 1.2 && s * start_shape.height < 2.2) {
@@ -179,14 +158,14 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
     // Scaling about the camera centre keeps the image: only depth changes.
     BodyPose camera_pose = e.pose.refined;
     camera_pose.root_position *= scale;
-    frame.pose = pose_record(e.pose, pose_camera_to_world(camera_pose, camera), e.confidence);
+    frame.pose = pose_record(e.pose, pose_camera_to_world(camera_pose, camera), e.pose.confidence);
     remove_flag(frame.quality, "init_confident");
-    if (e.confidence >= o.confident) {
+    if (e.pose.confidence >= o.confident) {
       add_flag(frame.quality, "init_confident");
       rep.confident_frames.push_back(frame.index);
     }
-    if (e.confidence > best) {
-      best = e.confidence;
+    if (e.pose.confidence > best) {
+      best = e.pose.confidence;
       rep.best_frame = frame.index;
     }
   }
@@ -209,7 +188,7 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
                     {"candidates", o.settings.candidates},
                     {"ekf", o.settings.run_ekf},
                     {"ekf_passes", o.settings.ekf_passes}};
-  rep.seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+  rep.seconds = seconds_since(t0);
   stage.seconds = rep.seconds;
   stage.finished_utc = utc_now_iso8601();
   stage.summary = rep.to_json();
@@ -217,9 +196,9 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
                                    [](const TakeStage& s) { return s.name == "initial_pose"; }),
                     take.stages.end());
   take.stages.push_back(stage);
-  report(progress, 0.97, "writing the take");
+  report_progress(progress, 0.97, "writing the take");
   write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take);
-  report(progress, 1.0, "initial pose done");
+  report_progress(progress, 1.0, "initial pose done");
   return rep;
 }
 

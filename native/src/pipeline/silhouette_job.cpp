@@ -1,4 +1,5 @@
 #include "kagemusha/pipeline/silhouette_job.h"
+#include "kagemusha/util/timing.h"
 
 #include <algorithm>
 #include <chrono>
@@ -27,11 +28,6 @@ namespace fs = std::filesystem;
 namespace kagemusha {
 namespace {
 
-using Clock = std::chrono::steady_clock;
-
-double seconds_since(Clock::time_point start) {
-  return std::chrono::duration<double>(Clock::now() - start).count();
-}
 
 // Decodes frames on its own thread into a short queue, so decoding and mask
 // extraction overlap on two cores.
@@ -94,10 +90,6 @@ class FrameProducer {
   bool done_ = false, stop_ = false;
   std::exception_ptr error_;
 };
-
-void report(const ProgressCallback& progress, double fraction, const std::string& message) {
-  if (progress && !progress(std::clamp(fraction, 0.0, 1.0), message)) throw Cancelled();
-}
 
 // Settings for locating the person quickly on single frames (mode decision,
 // key frames): no boundary refinement, no background adaptation between them.
@@ -352,7 +344,7 @@ std::vector<KeyFrame> segment_key_frames(VideoSource& video, FrameRange range, c
     region.close_radius = 4;
     region.attach_distance = 0.05;  // the crop is wide: keep bystanders and furniture out
     PersonSelection chosen = select_person(clean_mask(person, region), reach, region);
-    report(progress, base + span * static_cast<double>(k + 1) / keys.size(),
+    report_progress(progress, base + span * static_cast<double>(k + 1) / keys.size(),
            "learning the background behind the person, key frame " + std::to_string(k + 1) + "/" +
                std::to_string(keys.size()));
     if (!chosen.found) continue;
@@ -469,7 +461,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
   const cv::Size frame_size(video.info().width, video.info().height);
   Take take = new_take(o, video, range);
   SilhouetteJobReport rep;
-  report(progress, 0.0, "reading " + o.video.filename().string());
+  report_progress(progress, 0.0, "reading " + o.video.filename().string());
 
   // Background, or the user's mattes.
   std::optional<BackgroundModel> background;
@@ -485,7 +477,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
     rep.background = "clean_plate";
     rep.mode_used = "fast";
   } else {
-    report(progress, 0.01, "sampling frames for the background");
+    report_progress(progress, 0.01, "sampling frames for the background");
     auto t0 = Clock::now();
     samples = sample_background(video, range, std::min(o.median_samples, range.size()),
                                 working_size(frame_size, o.params.work_long_side), 9);
@@ -567,7 +559,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
         ++next_pick;
       }
       pass_one_masks.push_back(mask);
-      report(progress, 0.05 + 0.45 * (i + 1) / range.size(), "following the person, frame " + std::to_string(i + 1) + "/" + std::to_string(range.size()));
+      report_progress(progress, 0.05 + 0.45 * (i + 1) / range.size(), "following the person, frame " + std::to_string(i + 1) + "/" + std::to_string(range.size()));
     }
     cv::Mat known;
     const BackgroundModel completed = complete_background(small_frames, small_masks, planner.working_background(), known);
@@ -651,7 +643,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
         ++next_sheet;
       }
       const double base = (rep.mode_used == "propagate" || rep.mode_used == "segment") ? 0.5 : 0.05;
-      report(progress, base + (0.97 - base) * (i + 1) / range.size(),
+      report_progress(progress, base + (0.97 - base) * (i + 1) / range.size(),
              "masks: frame " + std::to_string(i + 1) + "/" + std::to_string(range.size()));
     }
     if (std::getenv("KAGEMUSHA_TIMING")) fprintf(stderr, "process %.3f write %.3f\n", process_s, write_s);
@@ -686,7 +678,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
     write_file_atomic(staging / kTakeManifestName, manifest.dump(1) + "\n");
   };
   replace_directory_atomic(o.output_take, write_payload);
-  report(progress, 1.0, "done: " + std::to_string(rep.frames) + " masks");
+  report_progress(progress, 1.0, "done: " + std::to_string(rep.frames) + " masks");
   return rep;
 }
 

@@ -13,6 +13,15 @@ Eigen::Vector3d vec_from(const nlohmann::json& j, const std::string& origin, con
   return {j[0].get<double>(), j[1].get<double>(), j[2].get<double>()};
 }
 
+// The part a JSON key names; a FormatError on `field` when it names none.
+Part part_for_key(const std::string& name, const std::string& origin, const std::string& field) {
+  try {
+    return part_from_name(name);
+  } catch (const InputError&) {
+    throw FormatError(origin, field, "is not a body part name");
+  }
+}
+
 }  // namespace
 
 nlohmann::json pose_to_json(const BodyPose& pose) {
@@ -31,12 +40,7 @@ BodyPose pose_from_json(const nlohmann::json& j, const std::string& origin) {
   if (j.contains("joints")) {
     if (!j["joints"].is_object()) throw FormatError(origin, "pose.joints", "must be an object");
     for (const auto& [name, value] : j["joints"].items()) {
-      Part p;
-      try {
-        p = part_from_name(name);
-      } catch (const InputError&) {
-        throw FormatError(origin, "pose.joints." + name, "is not a body part name");
-      }
+      const Part p = part_for_key(name, origin, "pose.joints." + name);
       if (p == Part::kTorso) throw FormatError(origin, "pose.joints.torso", "the torso has no joint (use root_rotation)");
       pose.joint_rotation[index(p)] = vec_from(value, origin, "pose.joints." + name);
     }
@@ -60,12 +64,7 @@ BodyShape shape_from_json(const nlohmann::json& j, const std::string& origin) {
   BodyShape shape = BodyShape::standard_adult(j["height"].get<double>());
   if (j.contains("parts")) {
     for (const auto& [name, value] : j["parts"].items()) {
-      Part p;
-      try {
-        p = part_from_name(name);
-      } catch (const InputError&) {
-        throw FormatError(origin, "body_model.parts." + name, "is not a body part name");
-      }
+      const Part p = part_for_key(name, origin, "body_model.parts." + name);
       PartShape& ps = shape.parts[index(p)];
       const auto number = [&](const char* key, double& out) {
         if (!value.contains(key)) return;
@@ -79,15 +78,7 @@ BodyShape shape_from_json(const nlohmann::json& j, const std::string& origin) {
       number("taper", ps.taper);
     }
   }
-  // Joints below the first level sit at the end of their parent's bone.
-  for (int i = 0; i < kPartCount; ++i) {
-    const Part p = static_cast<Part>(i);
-    if (chain_level(p) >= 2) {
-      const Part q = parent_of(p);
-      shape.joint_offset[i] = shape.rest_direction[index(q)] * shape.parts[index(q)].length;
-    }
-  }
-  shape.joint_offset[index(Part::kHead)] = {0, shape.parts[index(Part::kTorso)].length, 0};
+  shape.attach_joints_to_bones();
   shape.validate();
   return shape;
 }

@@ -78,7 +78,7 @@ TakeFrame frame_from_json(const JsonReader& node) {
     try {
       pose_from_json(pose.raw(), "");
     } catch (const FormatError& e) {
-      pose.fail("invalid pose (" + e.field() + "): " + std::string(e.what()).substr(std::string(e.what()).rfind(": ") + 2));
+      pose.fail("invalid pose (" + e.field() + "): " + e.problem());
     }
     f.pose = pose.raw();
   }
@@ -183,6 +183,8 @@ Take take_from_json(const json& manifest, const std::string& origin) {
     if (!body.raw().is_object()) body.fail("expected an object or null");
     try {
       shape_from_json(body.raw(), "");
+    } catch (const FormatError& e) {
+      body.fail("invalid body model (" + e.field() + "): " + e.problem());
     } catch (const Error& e) {
       body.fail(std::string("invalid body model: ") + e.what());
     }

@@ -62,6 +62,11 @@ struct InitialPose {
 InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera, const BodyShape& shape,
                                   const SilhouetteDatabase& database, const InitialPoseSettings& settings = {});
 
+// Frame confidence of an estimate (0..1): silhouette agreement, match
+// distance and the agreement of the best matches among themselves; 0 for a
+// silhouette cut by the frame's edge. Sets InitialPose::confidence.
+double frame_confidence(const InitialPose& estimate);
+
 // Place a database entry in a real camera from the query's normalisation:
 // the pelvis on its ray, depth from the silhouette's size, the body turned as
 // the database saw it but at the real camera's elevation above the person

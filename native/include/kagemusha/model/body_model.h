@@ -73,6 +73,10 @@ struct BodyShape {
   // A standard adult of the given height, from published segment-length
   // fractions of stature (Drillis & Contini style anthropometry).
   static BodyShape standard_adult(double height = 1.70);
+  // Recompute the joints that follow from bone lengths (the head on the
+  // torso's top, forearms, shins, hands and feet at their parent's far end)
+  // after part lengths changed.
+  void attach_joints_to_bones();
   // Scale every length by `factor` (keeps proportions).
   BodyShape scaled(double factor) const;
   void validate() const;  // throws InputError on non-positive dimensions

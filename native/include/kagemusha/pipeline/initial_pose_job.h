@@ -11,7 +11,7 @@
 #include <nlohmann/json.hpp>
 
 #include "kagemusha/initialise/initial_pose.h"
-#include "kagemusha/pipeline/silhouette_job.h"
+#include "kagemusha/pipeline/progress.h"
 
 namespace kagemusha {
 
@@ -41,10 +41,6 @@ struct InitialPoseJobReport {
 std::filesystem::path default_database_path();
 // Load `path` (or the default), building and saving it first if missing.
 SilhouetteDatabase load_or_build_database(const std::filesystem::path& path, const ProgressCallback& progress);
-
-// Frame confidence from an estimate: silhouette agreement, match distance and
-// the agreement of the best matches among themselves (0..1).
-double frame_confidence(const InitialPose& estimate);
 
 InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& options, const ProgressCallback& progress);
 

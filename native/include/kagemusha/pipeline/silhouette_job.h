@@ -10,6 +10,7 @@
 #include <nlohmann/json.hpp>
 
 #include "kagemusha/acquire/camera.h"
+#include "kagemusha/pipeline/progress.h"
 #include "kagemusha/silhouette/silhouette_extractor.h"
 
 namespace kagemusha {
@@ -44,15 +45,6 @@ struct SilhouetteJobReport {
   double mean_mask_area = 0.0;
   std::vector<std::string> warnings;
   nlohmann::json to_json() const;
-};
-
-// Called with (fraction done 0..1, message); return false to cancel (the job
-// then throws Cancelled and leaves no take behind).
-using ProgressCallback = std::function<bool(double, const std::string&)>;
-
-class Cancelled : public std::runtime_error {
- public:
-  Cancelled() : std::runtime_error("cancelled by the user; no take was written") {}
 };
 
 SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& options, const ProgressCallback& progress);

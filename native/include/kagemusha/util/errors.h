@@ -31,9 +31,11 @@ class FormatError : public Error {
  public:
   FormatError(const std::string& file, const std::string& field, const std::string& problem);
   const std::string& field() const { return field_; }
+  const std::string& problem() const { return problem_; }
 
  private:
   std::string field_;
+  std::string problem_;
 };
 
 // The footage does not fit the job: no person, several people, frames too small.
