@@ -28,7 +28,12 @@ add_library(kagemusha_core STATIC
   src/take/pose_json.cpp
   src/pipeline/silhouette_job.cpp
   src/pipeline/initial_pose_job.cpp
+  src/pipeline/take_update.cpp
+  src/pipeline/tracking_job.cpp
+  src/track/flow_tracker.cpp
+  src/track/shape_refinement.cpp
   src/model/body_model.cpp
+  src/model/joint_fit.cpp
   src/model/rasterizer.cpp
   src/initialise/silhouette_database.cpp
   src/initialise/centre_lines.cpp

@@ -110,6 +110,61 @@ def cmd_init(args):
     return 0
 
 
+def _tracker_settings(args):
+    settings = {}
+    if getattr(args, "no_silhouette", False):
+        settings["use_silhouette"] = False
+    return settings
+
+
+def _track_options(args):
+    return {"smoothing": args.smoothing, "recovery": not args.no_recovery, "lost_iou": args.lost_iou,
+            "settings": _tracker_settings(args)}
+
+
+def cmd_track(args):
+    native = _native()
+    report = native.track_take(os.path.abspath(args.take), output=os.path.abspath(args.output) if args.output else "",
+                               progress=ProgressLine(not args.quiet), **_track_options(args))
+    print(json.dumps({"take": os.path.abspath(args.output or args.take), **report}, indent=1))
+    return 0
+
+
+def cmd_capture(args):
+    from kagemusha.core import capture
+
+    native = _native()
+    silhouettes = {"frames": args.frames or "", "clean_plate": args.clean_plate or "", "mattes": args.mattes or "",
+                   "calibration": args.calib or "", "camera": args.camera or "", "mode": args.mode}
+    init = {"database": args.database or "", "height": args.height or 0.0}
+    reports = capture.capture(native, args.video, args.output, silhouettes=silhouettes, init=init,
+                              track=_track_options(args), progress=ProgressLine(not args.quiet))
+    for warning in reports["silhouettes"].get("warnings", []):
+        sys.stderr.write(f"kagemusha: note: {warning}\n")
+    print(json.dumps(take_summary(native.read_take(reports["take"])) | {"take": reports["take"]}, indent=1))
+    return 0
+
+
+def cmd_export(args):
+    from kagemusha.core import export
+
+    native = _native()
+    if not args.joints:
+        sys.stderr.write("kagemusha export: say what to export, e.g. --joints OUT.json\n")
+        return EXIT_BAD_INPUT
+    manifest = native.read_take(args.take)
+    document = export.joints_document(native, manifest)
+    posed = sum(1 for f in document["frames"] if f is not None)
+    if posed == 0:
+        sys.stderr.write(f"kagemusha export: {args.take} has no posed frames; run ./kagemusha capture (or init "
+                         "and track) first\n")
+        return EXIT_BAD_INPUT
+    export.write_json_atomically(args.joints, document)
+    print(json.dumps({"joints": os.path.abspath(args.joints), "frames": len(document["frames"]),
+                      "posed_frames": posed, "frame": document["frame"]}, indent=1))
+    return 0
+
+
 def take_summary(manifest):
     """The JSON summary `info` prints: what a user or a script wants first."""
     frames = manifest["frames"]
@@ -128,7 +183,9 @@ def take_summary(manifest):
         "stages": {s["name"]: {"seconds": round(s["seconds"], 3), **s["settings"]} for s in manifest["stages"]},
         "frames_flagged": {flag: len(idx) for flag, idx in flagged.items()},
         "reinitialised_frames": flagged.get("reinitialised", []),
+        "stage_seconds": {s["name"]: round(s["seconds"], 3) for s in manifest["stages"]},
         "initial_pose": _initial_pose_summary(manifest, flagged),
+        "tracking": _tracking_summary(manifest, flagged),
         "warnings": manifest["warnings"],
     }
 
@@ -141,6 +198,16 @@ def _initial_pose_summary(manifest, flagged):
     return {"confident_frames": flagged.get("init_confident", []), "manual_frames": flagged.get("init_manual", []),
             "best_frame": stage["summary"].get("best_frame"), "height": body.get("height"),
             "height_source": body.get("height_source")}
+
+
+def _tracking_summary(manifest, flagged):
+    stage = next((s for s in manifest["stages"] if s["name"] == "tracking"), None)
+    if stage is None:
+        return None
+    summary = stage["summary"]
+    return {"tracked_frames": summary.get("frames"), "anchor_frame": summary.get("anchor_frame"),
+            "lost_frames": flagged.get("track_lost", []), "reinitialised_frames": flagged.get("reinitialised", []),
+            "iou_mean": summary.get("iou_mean"), "frames_per_second": summary.get("frames_per_second")}
 
 
 def cmd_info(args):
@@ -216,6 +283,34 @@ def build_parser():
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=cmd_init)
 
+    p = verbs.add_parser("track", help="follow the initial pose through the take (model-based optical flow)")
+    p.add_argument("take")
+    p.add_argument("-o", "--output", help="write a new take here instead of replacing TAKE")
+    _add_track_arguments(p)
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(run=cmd_track)
+
+    p = verbs.add_parser("capture", help="video -> take in one go: silhouettes, initial pose, tracking")
+    p.add_argument("video")
+    p.add_argument("-o", "--output", required=True, metavar="TAKE", help="take folder to write (replaced atomically)")
+    p.add_argument("--calib", metavar="FILE", help="calibration JSON ({cameras: [...]}); poses then come in its world")
+    p.add_argument("--camera", metavar="NAME", help="camera name in --calib")
+    p.add_argument("--clean-plate", metavar="FILE", help="image or video of the empty scene from the same camera")
+    p.add_argument("--frames", metavar="A:B", help="source frames A..B-1 (default: all)")
+    p.add_argument("--mattes", metavar="DIR|PATTERN", help="use your own mattes (PNG/EXR sequence)")
+    p.add_argument("--mode", choices=["auto", "fast", "segment", "propagate"], default="auto",
+                   help="silhouette mode (see `silhouettes --help`)")
+    p.add_argument("--database", help="silhouette database file (default: cached, built on first use)")
+    p.add_argument("--height", type=float, help="the person's height in metres")
+    _add_track_arguments(p)
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(run=cmd_capture)
+
+    p = verbs.add_parser("export", help="write a take's tracked motion to other formats")
+    p.add_argument("take")
+    p.add_argument("--joints", metavar="OUT.json", help="3D joints per frame in the ground truth's joints3d.json layout")
+    p.set_defaults(run=cmd_export)
+
     p = verbs.add_parser("info", help="JSON summary of a take")
     p.add_argument("take")
     p.set_defaults(run=cmd_info)
@@ -234,6 +329,16 @@ def build_parser():
     p.add_argument("video")
     p.set_defaults(run=cmd_probe)
     return parser
+
+
+def _add_track_arguments(p):
+    p.add_argument("--smoothing", type=float, default=1.0, metavar="FRAMES",
+                   help="temporal smoothing, Gaussian sigma in frames (0: off; 1: light, the default)")
+    p.add_argument("--no-recovery", action="store_true",
+                   help="do not re-initialise from confident initial poses when the track is lost")
+    p.add_argument("--lost-iou", type=float, default=0.5, metavar="IOU",
+                   help="silhouette agreement below which the track counts as lost (default 0.5)")
+    p.add_argument("--no-silhouette", action="store_true", help="brightness only, without the mask term (drifts)")
 
 
 def main(argv):

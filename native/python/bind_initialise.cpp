@@ -20,16 +20,12 @@ namespace fs = std::filesystem;
 using namespace kagemusha;
 using kagemusha::python::json_to_python;
 using kagemusha::python::python_to_json;
+using kagemusha::python::joints_list;
+using kagemusha::python::shape_arg;
 
 namespace {
 
 using MaskArray = py::array_t<uint8_t, py::array::c_style | py::array::forcecast>;
-
-py::list joints_list(const BodyShape& shape, const BodyPose& pose) {
-  py::list out;
-  for (const Eigen::Vector3d& j : cmu_joints(shape, forward_kinematics(shape, pose))) out.append(py::make_tuple(j.x(), j.y(), j.z()));
-  return out;
-}
 
 py::dict entry_dict(const SilhouetteDatabase& db, int i) {
   const DatabaseEntry& e = db.entry(static_cast<size_t>(i));
@@ -41,12 +37,6 @@ py::dict entry_dict(const SilhouetteDatabase& db, int i) {
   d["elevation"] = e.view.elevation;
   d["pose"] = json_to_python(pose_to_json(e.pose));
   return d;
-}
-
-BodyShape shape_arg(const py::object& shape) {
-  if (shape.is_none()) return BodyShape::standard_adult();
-  if (py::isinstance<py::float_>(shape) || py::isinstance<py::int_>(shape)) return BodyShape::standard_adult(shape.cast<double>());
-  return shape_from_json(python_to_json(shape), "body shape");
 }
 
 py::dict initial_pose_dict(const InitialPose& r, const BodyShape& shape, const CameraModel& camera,
@@ -88,6 +78,22 @@ py::dict initial_pose_dict(const InitialPose& r, const BodyShape& shape, const C
 }
 
 }  // namespace
+
+namespace kagemusha::python {
+
+py::list joints_list(const BodyShape& shape, const BodyPose& pose) {
+  py::list out;
+  for (const Eigen::Vector3d& j : cmu_joints(shape, forward_kinematics(shape, pose))) out.append(py::make_tuple(j.x(), j.y(), j.z()));
+  return out;
+}
+
+BodyShape shape_arg(const py::object& shape) {
+  if (shape.is_none()) return BodyShape::standard_adult();
+  if (py::isinstance<py::float_>(shape) || py::isinstance<py::int_>(shape)) return BodyShape::standard_adult(shape.cast<double>());
+  return shape_from_json(python_to_json(shape), "body shape");
+}
+
+}  // namespace kagemusha::python
 
 void bind_initialise(py::module_& m) {
   m.def("default_database_path", [] { return default_database_path().string(); },

@@ -226,4 +226,5 @@ PYBIND11_MODULE(kagemusha_native, m) {
   bind_silhouettes(m);
   bind_take(m);
   bind_initialise(m);
+  bind_track(m);
 }

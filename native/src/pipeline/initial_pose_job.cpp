@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdlib>
 
+#include "kagemusha/pipeline/take_update.h"
 #include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/util/errors.h"
@@ -18,29 +19,6 @@ double median(std::vector<double> v) {
   if (v.empty()) return 0.0;
   std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2), v.end());
   return v[v.size() / 2];
-}
-
-// Copy everything of the old take but its manifest into the staging folder.
-void copy_take_payload(const fs::path& from, const fs::path& staging) {
-  for (const auto& entry : fs::directory_iterator(from)) {
-    if (entry.path().filename() == kTakeManifestName) continue;
-    fs::copy(entry.path(), staging / entry.path().filename(),
-             fs::copy_options::recursive | fs::copy_options::overwrite_existing);
-  }
-}
-
-void write_updated_take(const fs::path& source_dir, const fs::path& target_dir, const Take& take) {
-  // Writing over the source itself: the payload is copied from the source
-  // before the swap, so the old take stays intact until the new one is whole.
-  write_take(target_dir, take, [&](const fs::path& staging) { copy_take_payload(source_dir, staging); });
-}
-
-void add_flag(FrameQuality& q, const std::string& flag) {
-  if (std::find(q.flags.begin(), q.flags.end(), flag) == q.flags.end()) q.flags.push_back(flag);
-}
-
-void remove_flag(FrameQuality& q, const std::string& flag) {
-  q.flags.erase(std::remove(q.flags.begin(), q.flags.end(), flag), q.flags.end());
 }
 
 // Height from the floor: a calibrated world has its floor at z = 0. Scaling
@@ -192,10 +170,7 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
   stage.seconds = rep.seconds;
   stage.finished_utc = utc_now_iso8601();
   stage.summary = rep.to_json();
-  take.stages.erase(std::remove_if(take.stages.begin(), take.stages.end(),
-                                   [](const TakeStage& s) { return s.name == "initial_pose"; }),
-                    take.stages.end());
-  take.stages.push_back(stage);
+  replace_stage(take, stage);
   report_progress(progress, 0.97, "writing the take");
   write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take);
   report_progress(progress, 1.0, "initial pose done");

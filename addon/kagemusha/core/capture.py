@@ -1,0 +1,66 @@
+"""One video in, one tracked take out: silhouettes -> initial pose -> tracking.
+
+Plain Python over the native module (no bpy), shared by `./kagemusha capture`
+and the Blender operator. The take is assembled in a staging folder beside the
+target and moved into place only when every stage has finished, so a failed or
+cancelled capture leaves no half-made take (and an older take at the same path
+survives until the new one is complete).
+"""
+import os
+import shutil
+import tempfile
+
+# Share of the whole capture each stage takes, for one progress bar.
+STAGES = (("silhouettes", 0.0, 0.55), ("initial pose", 0.55, 0.75), ("tracking", 0.75, 1.0))
+
+
+def _stage_progress(progress, index):
+    name, start, end = STAGES[index]
+
+    def report(fraction, message):
+        if progress is None:
+            return True
+        return progress(start + (end - start) * fraction, "%s: %s" % (name, message))
+
+    return report
+
+
+def _replace_folder(staging, target):
+    """Move `staging` to `target`; an existing take there is removed only after the move."""
+    old = None
+    if os.path.exists(target):
+        old = tempfile.mkdtemp(prefix=os.path.basename(target) + ".old-", dir=os.path.dirname(target))
+        os.rmdir(old)
+        os.rename(target, old)
+    try:
+        os.rename(staging, target)
+    except OSError:
+        if old:
+            os.rename(old, target)
+        raise
+    if old:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def capture(native, video, output, silhouettes=None, init=None, track=None, progress=None):
+    """Run the three stages; returns {"take", "silhouettes", "initial_pose", "tracking"} reports.
+
+    `silhouettes`, `init`, `track`: keyword arguments for native.extract_silhouettes,
+    native.estimate_take_initial_pose and native.track_take.
+    """
+    output = os.path.abspath(output)
+    parent = os.path.dirname(output)
+    os.makedirs(parent, exist_ok=True)
+    workspace = tempfile.mkdtemp(prefix="." + os.path.basename(output) + ".capturing-", dir=parent)
+    staging = os.path.join(workspace, "take")
+    try:
+        reports = {"take": output}
+        reports["silhouettes"] = native.extract_silhouettes(video, staging, progress=_stage_progress(progress, 0),
+                                                            **(silhouettes or {}))
+        reports["initial_pose"] = native.estimate_take_initial_pose(staging, progress=_stage_progress(progress, 1),
+                                                                    **(init or {}))
+        reports["tracking"] = native.track_take(staging, progress=_stage_progress(progress, 2), **(track or {}))
+        _replace_folder(staging, output)
+        return reports
+    finally:
+        shutil.rmtree(workspace, ignore_errors=True)

@@ -1,0 +1,23 @@
+#pragma once
+// Shared by the stages that rewrite an existing take (initial pose, tracking):
+// the new manifest is written with the old take's files carried over, through
+// write_take's staging folder, so the old take stays intact until the new one
+// is whole - also when writing over the take itself.
+#include <filesystem>
+#include <string>
+
+#include "kagemusha/take/take.h"
+
+namespace kagemusha {
+
+void write_updated_take(const std::filesystem::path& source_dir, const std::filesystem::path& target_dir,
+                        const Take& take);
+
+void add_flag(FrameQuality& quality, const std::string& flag);
+void remove_flag(FrameQuality& quality, const std::string& flag);
+bool has_flag(const FrameQuality& quality, const std::string& flag);
+
+// Replace (or add) the stage of the same name.
+void replace_stage(Take& take, const TakeStage& stage);
+
+}  // namespace kagemusha

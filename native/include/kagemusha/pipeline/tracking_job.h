@@ -1,0 +1,47 @@
+#pragma once
+// The tracking stage over a take: from a confident (or hand-set) initial pose
+// the model-based optical-flow tracker follows the person forwards to the
+// clip's end and backwards to its start. When the model's silhouette stops
+// agreeing with the mask the frames are marked lost and, with recovery on, the
+// tracker restarts from the next frame whose initial pose is confident. The
+// take is rewritten with per-frame poses, confidence and the marks.
+#include <filesystem>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "kagemusha/pipeline/progress.h"
+#include "kagemusha/track/flow_tracker.h"
+
+namespace kagemusha {
+
+struct TrackingJobOptions {
+  std::filesystem::path take;          // input take (masks + initial poses)
+  std::filesystem::path output_take;   // "" = replace the input take
+  TrackerSettings tracker;
+  double work_person_size = 320.0;     // the person's box at the working scale, pixels
+  double smoothing = 1.0;              // temporal smoothing, Gaussian sigma in frames (0 = off)
+  bool recovery = true;                // re-initialise from confident initial poses when lost
+  double lost_iou = 0.5;               // silhouette agreement below which a frame counts as bad
+  int lost_after = 2;                  // consecutive bad frames before the track counts as lost
+  bool refine_widths = true;           // fit the parts' widths to the masks of well-tracked frames
+};
+
+struct TrackingJobReport {
+  int frames = 0;                      // frames with a tracked pose
+  int anchor_frame = -1;               // where tracking started (source frame number)
+  std::vector<int> lost_frames;        // frames while the track was lost
+  std::vector<int> reinitialised_frames;
+  double iou_mean = 0.0, iou_median = 0.0;
+  double seconds = 0.0;
+  double seconds_decode = 0.0;         // reading and scaling frames
+  double seconds_track = 0.0;          // the tracker itself
+  double frames_per_second = 0.0;      // tracked frames over the whole stage
+  double work_scale = 1.0;
+  double width_iou_before = 0.0, width_iou_after = 0.0;  // silhouette agreement the width fit gained
+  nlohmann::json to_json() const;
+};
+
+TrackingJobReport run_tracking_job(const TrackingJobOptions& options, const ProgressCallback& progress);
+
+}  // namespace kagemusha

@@ -1,0 +1,110 @@
+#pragma once
+// Claim 1's motion estimation: model-based optical flow through the body
+// model's kinematic chain.
+//
+// Every visible surface point p of every part should keep its brightness from
+// one frame to the next. Its image velocity follows from the pose change ds
+// through the perspective projection and the chain's Jacobian J(s) = dp/ds, so
+// each point gives one linear row  grad(I) . d(pixel)/dp . J(s) . ds = -E_t
+// (the patent's G J(s) ds = -E_t, here with the full distorted projection).
+// The rows of all parts are solved together by least squares, coarse to fine
+// over an image pyramid with several Gauss-Newton warps per level, with robust
+// (Huber) weights, visibility from the parts' depth order, joint limits and a
+// two-sided silhouette term that keeps the model on the person's mask.
+//
+// The tracker works in the camera's frame (x_cam = pose coordinates) and at a
+// fixed working scale chosen by the caller, so that every frame of a segment
+// is compared at the same resolution.
+#include <vector>
+
+#include <opencv2/core.hpp>
+
+#include "kagemusha/acquire/camera.h"
+#include "kagemusha/model/body_model.h"
+
+namespace kagemusha {
+
+struct TrackerSettings {
+  int pyramid_levels = 3;           // coarsest level: 1/4 of the working size
+  int iterations_per_level = 3;     // Gauss-Newton warps at each level
+  int rings = 7, points_per_ring = 14;  // surface samples per part
+  double intensity_sigma = 6.0;     // brightness noise, grey levels (0..255)
+  double huber = 1.5;               // robust threshold, in sigmas
+  bool use_silhouette = true;       // the mask term (off: brightness only, it drifts)
+  double silhouette_sigma = 1.5;    // outline-to-mask-edge noise, working pixels
+  double silhouette_weight = 1.0;   // relative weight of the mask term
+  bool mask_to_model = true;        // also pull the outline towards mask edges it does not reach
+  // Damping of the change per frame (the prior of a pose that moves a little).
+  double sigma_root_position = 0.05;  // metres, across the view
+  double sigma_root_depth = 0.01;     // metres, along the view (a single camera hardly sees depth)
+  double sigma_root_rotation = 0.12;  // radians
+  double sigma_joint = 0.10;          // radians
+  double sigma_extremity = 0.10;      // hands and feet are small and seldom seen well
+  // Share of the last frame's change carried into the next frame's start.
+  double predict = 0.0;
+};
+
+// One frame ready for tracking: grey image and mask at the working scale.
+struct TrackerFrame {
+  cv::Mat grey;  // CV_8U
+  cv::Mat mask;  // CV_8U 0/255; empty when the frame has no mask
+};
+
+struct TrackStep {
+  BodyPose pose;            // camera frame
+  double iou = 0.0;         // model silhouette vs the mask (0 without a mask)
+  int flow_points = 0;      // brightness rows used at the finest level
+  int outline_points = 0;   // silhouette rows used at the finest level
+  double flow_residual = 0.0;  // median absolute brightness residual, grey levels
+};
+
+class FlowTracker {
+ public:
+  // `camera` is the real camera; the tracker uses its own frame and the image
+  // scaled by `work_scale` (<= 1).
+  FlowTracker(const BodyShape& shape, const CameraModel& camera, double work_scale,
+              const TrackerSettings& settings = {});
+
+  // Scale a full-resolution frame (BGR or grey) and its mask to the working size.
+  TrackerFrame prepare(const cv::Mat& image, const cv::Mat& mask) const;
+  cv::Mat prepare_mask(const cv::Mat& mask) const;
+
+  // Start (or restart) at `frame` with a known pose (camera frame).
+  void reset(const TrackerFrame& frame, const BodyPose& pose);
+
+  // Follow the body into the next frame; the tracker then stands on it.
+  TrackStep track(const TrackerFrame& frame);
+
+  const BodyPose& pose() const { return pose_; }
+  const CameraModel& work_camera() const { return work_camera_; }
+  void set_shape(const BodyShape& shape) { shape_ = shape; }
+
+  // Silhouette agreement of a pose with a frame's mask, at the working scale.
+  double silhouette_iou(const BodyPose& pose, const TrackerFrame& frame) const;
+
+ private:
+  struct Level {
+    cv::Mat image, grad_x, grad_y;  // CV_32F
+    CameraModel camera;
+  };
+  std::vector<Level> build_pyramid(const cv::Mat& grey) const;
+
+  BodyShape shape_;
+  CameraModel work_camera_;
+  TrackerSettings settings_;
+  BodyPose pose_;
+  Eigen::VectorXd velocity_;  // last frame's change of the pose vector
+  std::vector<Level> previous_;
+  bool started_ = false;
+};
+
+// The working scale that makes a person of `person_pixels` (the long side of
+// the mask's box at full resolution) about `target_pixels` long, never above 1.
+double tracking_work_scale(double person_pixels, double target_pixels = 320.0);
+
+// Light zero-lag smoothing of a pose track: a Gaussian of `sigma` frames over
+// the root position, the root orientation (as quaternions) and every joint
+// rotation. sigma <= 0 returns the track unchanged.
+std::vector<BodyPose> smooth_pose_track(const std::vector<BodyPose>& track, double sigma);
+
+}  // namespace kagemusha

@@ -1,0 +1,177 @@
+// Bindings of the tracking stage: the frame-to-frame tracker (for benchmarks
+// and experiments) and the tracking job over a take. Poses cross the boundary
+// in the camera's world frame, as the take stores them.
+#include <pybind11/eigen.h>
+#include <pybind11/functional.h>
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+#include <pybind11/stl/filesystem.h>
+
+#include "bindings.h"
+#include "conversions.h"
+#include "kagemusha/initialise/initial_pose.h"
+#include "kagemusha/model/joint_fit.h"
+#include "kagemusha/pipeline/tracking_job.h"
+#include "kagemusha/take/pose_json.h"
+#include "kagemusha/track/flow_tracker.h"
+#include "kagemusha/track/shape_refinement.h"
+
+namespace py = pybind11;
+using namespace kagemusha;
+using kagemusha::python::json_to_python;
+using kagemusha::python::python_to_json;
+
+namespace {
+
+using ImageArray = py::array_t<uint8_t, py::array::c_style | py::array::forcecast>;
+
+TrackerSettings tracker_settings(const py::dict& d) {
+  TrackerSettings s;
+  for (const auto& [key, value] : d) {
+    const std::string k = key.cast<std::string>();
+    if (k == "pyramid_levels") s.pyramid_levels = value.cast<int>();
+    else if (k == "iterations_per_level") s.iterations_per_level = value.cast<int>();
+    else if (k == "use_silhouette") s.use_silhouette = value.cast<bool>();
+    else if (k == "mask_to_model") s.mask_to_model = value.cast<bool>();
+    else if (k == "silhouette_weight") s.silhouette_weight = value.cast<double>();
+    else if (k == "silhouette_sigma") s.silhouette_sigma = value.cast<double>();
+    else if (k == "intensity_sigma") s.intensity_sigma = value.cast<double>();
+    else if (k == "huber") s.huber = value.cast<double>();
+    else if (k == "sigma_root_position") s.sigma_root_position = value.cast<double>();
+    else if (k == "predict") s.predict = value.cast<double>();
+    else if (k == "sigma_root_depth") s.sigma_root_depth = value.cast<double>();
+    else if (k == "sigma_root_rotation") s.sigma_root_rotation = value.cast<double>();
+    else if (k == "sigma_joint") s.sigma_joint = value.cast<double>();
+    else if (k == "sigma_extremity") s.sigma_extremity = value.cast<double>();
+    else throw py::key_error("unknown tracker setting '" + k + "'");
+  }
+  return s;
+}
+
+cv::Mat optional_mat(const py::object& a) {
+  return a.is_none() ? cv::Mat() : python::array_to_mat(a.cast<ImageArray>());
+}
+
+// The tracker with world-frame poses at its Python face.
+class PyTracker {
+ public:
+  PyTracker(const py::object& shape, const CameraModel& camera, double work_scale, const py::dict& settings)
+      : shape_(python::shape_arg(shape)), camera_(camera), tracker_(shape_, camera, work_scale, tracker_settings(settings)) {}
+
+  void reset(const ImageArray& image, const py::object& mask, const py::object& pose) {
+    const cv::Mat img = python::array_to_mat(image), m = optional_mat(mask);
+    const BodyPose world = pose_from_json(python_to_json(pose), "pose");
+    py::gil_scoped_release release;
+    tracker_.reset(tracker_.prepare(img, m), pose_world_to_camera(world, camera_));
+  }
+
+  void set_shape(const py::object& shape) {
+    shape_ = python::shape_arg(shape);
+    tracker_.set_shape(shape_);
+  }
+
+  py::dict track(const ImageArray& image, const py::object& mask) {
+    const cv::Mat img = python::array_to_mat(image), m = optional_mat(mask);
+    TrackStep s;
+    {
+      py::gil_scoped_release release;
+      s = tracker_.track(tracker_.prepare(img, m));
+    }
+    const BodyPose world = pose_camera_to_world(s.pose, camera_);
+    py::dict d;
+    d["pose"] = json_to_python(pose_to_json(world));
+    d["joints"] = python::joints_list(shape_, world);
+    d["iou"] = s.iou;
+    d["flow_points"] = s.flow_points;
+    d["outline_points"] = s.outline_points;
+    d["flow_residual"] = s.flow_residual;
+    return d;
+  }
+
+ private:
+  BodyShape shape_;
+  CameraModel camera_;
+  FlowTracker tracker_;
+};
+
+}  // namespace
+
+void bind_track(py::module_& m) {
+  py::class_<PyTracker>(m, "FlowTracker",
+                        "Model-based optical-flow tracker (claim 1's motion estimation); poses in the camera's world frame.")
+      .def(py::init<const py::object&, const CameraModel&, double, const py::dict&>(), py::arg("shape"),
+           py::arg("camera"), py::arg("work_scale") = 1.0, py::arg("settings") = py::dict())
+      .def("reset", &PyTracker::reset, py::arg("image"), py::arg("mask"), py::arg("pose"),
+           "Start on a frame (BGR or grey, full size) whose pose is known.")
+      .def("set_shape", &PyTracker::set_shape, py::arg("shape"), "Go on with another body shape (a take's body_model).")
+      .def("track", &PyTracker::track, py::arg("image"), py::arg("mask") = py::none(),
+           "Follow the body into the next frame: dict with pose, joints, iou, flow_points, outline_points.");
+  m.def(
+      "fit_pose_to_joints",
+      [](const std::vector<Eigen::Vector3d>& joints, const py::object& shape, const py::object& start) {
+        const BodyShape s = shape.is_none() ? shape_fitted_to_joints(joints) : python::shape_arg(shape);
+        BodyPose start_pose;
+        if (!start.is_none()) start_pose = pose_from_json(python_to_json(start), "start pose");
+        const JointFit fit = fit_pose_to_joints(s, joints, start.is_none() ? nullptr : &start_pose);
+        py::dict d;
+        d["pose"] = json_to_python(pose_to_json(fit.pose));
+        d["shape"] = json_to_python(shape_to_json(s));
+        d["rms_m"] = fit.rms_m;
+        d["joints"] = python::joints_list(s, fit.pose);
+        return d;
+      },
+      py::arg("joints"), py::arg("shape") = py::none(), py::arg("start") = py::none(),
+      "Body-model pose whose 14 CMU joints fit the given ones (shape: None = scaled to them).");
+  m.def(
+      "refine_part_widths",
+      [](const py::object& shape, const std::vector<py::object>& poses, const std::vector<ImageArray>& masks,
+         const CameraModel& camera) {
+        if (poses.size() != masks.size()) throw py::value_error("one mask per pose");
+        std::vector<ShapeSample> samples;
+        for (size_t i = 0; i < poses.size(); ++i)
+          samples.push_back({pose_world_to_camera(pose_from_json(python_to_json(poses[i]), "pose"), camera),
+                             python::array_to_mat(masks[i])});
+        const BodyShape base = python::shape_arg(shape);
+        WidthRefinement w;
+        {
+          py::gil_scoped_release release;
+          w = refine_part_widths(base, samples, camera_frame_of(camera));
+        }
+        py::dict d;
+        d["shape"] = json_to_python(shape_to_json(w.shape));
+        d["iou_before"] = w.iou_before;
+        d["iou_after"] = w.iou_after;
+        d["width_scale"] = std::vector<double>(w.width_scale.begin(), w.width_scale.end());
+        return d;
+      },
+      py::arg("shape"), py::arg("poses"), py::arg("masks"), py::arg("camera"),
+      "Scale the parts' cross-sections so the model's silhouettes (world-frame poses) fit the masks.");
+  m.def("tracking_work_scale", &tracking_work_scale, py::arg("person_pixels"), py::arg("target_pixels") = 320.0);
+  m.def(
+      "track_take",
+      [](const std::filesystem::path& take, const std::string& output, double smoothing, bool recovery,
+         double lost_iou, const py::dict& settings, double work_person_size, bool refine_widths,
+         const python::PythonProgress& progress) {
+        TrackingJobOptions o;
+        o.take = take;
+        o.output_take = output;
+        o.smoothing = smoothing;
+        o.recovery = recovery;
+        o.lost_iou = lost_iou;
+        o.tracker = tracker_settings(settings);
+        o.work_person_size = work_person_size;
+        o.refine_widths = refine_widths;
+        const ProgressCallback callback = python::python_progress(progress);
+        TrackingJobReport r;
+        {
+          py::gil_scoped_release release;
+          r = run_tracking_job(o, callback);
+        }
+        return json_to_python(r.to_json());
+      },
+      py::arg("take"), py::arg("output") = "", py::arg("smoothing") = 1.0,
+      py::arg("recovery") = true, py::arg("lost_iou") = 0.5, py::arg("settings") = py::dict(),
+      py::arg("work_person_size") = 320.0, py::arg("refine_widths") = true, py::arg("progress") = nullptr,
+      "Track a take from its confident initial poses; rewrites it (or writes output) and returns the summary.");
+}

@@ -1,0 +1,89 @@
+#include "kagemusha/model/joint_fit.h"
+
+#include <Eigen/Cholesky>
+
+#include "kagemusha/util/errors.h"
+
+namespace kagemusha {
+namespace {
+
+// Indices into cmu_joint_names().
+enum Joint { kHead, kNeck, kLArm, kLForeArm, kLHand, kRArm, kRForeArm, kRHand, kLUpLeg, kLLeg, kLFoot, kRUpLeg, kRLeg, kRFoot };
+
+// The torso's orientation from the hips, shoulders and neck: body x to the
+// left, y up the spine, z forward.
+Eigen::Matrix3d torso_rotation(const std::vector<Eigen::Vector3d>& j) {
+  const Eigen::Vector3d hip = 0.5 * (j[kLUpLeg] + j[kRUpLeg]);
+  const Eigen::Vector3d up = (j[kNeck] - hip).normalized();
+  const Eigen::Vector3d left_raw = (j[kLUpLeg] - j[kRUpLeg]) + (j[kLArm] - j[kRArm]);
+  const Eigen::Vector3d left = (left_raw - up * up.dot(left_raw)).normalized();
+  Eigen::Matrix3d R;
+  R.col(0) = left;
+  R.col(1) = up;
+  R.col(2) = left.cross(up);
+  return R;
+}
+
+}  // namespace
+
+Part part_carrying_cmu_joint(int joint) {
+  static const Part carriers[14] = {Part::kHead,         Part::kTorso,       Part::kTorso,        Part::kLeftUpperArm,
+                                    Part::kLeftForearm,  Part::kTorso,       Part::kRightUpperArm, Part::kRightForearm,
+                                    Part::kTorso,        Part::kLeftThigh,   Part::kLeftShin,     Part::kTorso,
+                                    Part::kRightThigh,   Part::kRightShin};
+  if (joint < 0 || joint >= 14) throw InputError("CMU joint index out of range");
+  return carriers[joint];
+}
+
+BodyShape shape_fitted_to_joints(const std::vector<Eigen::Vector3d>& j) {
+  if (j.size() != 14) throw InputError("joint fit: expected the 14 CMU joints");
+  const BodyShape standard = BodyShape::standard_adult();
+  const Kinematics kin = forward_kinematics(standard, BodyPose());
+  const std::vector<Eigen::Vector3d> rest = cmu_joints(standard, kin);
+  const int bones[][2] = {{kLArm, kLForeArm}, {kLForeArm, kLHand}, {kRArm, kRForeArm}, {kRForeArm, kRHand},
+                          {kLUpLeg, kLLeg},   {kLLeg, kLFoot},     {kRUpLeg, kRLeg},   {kRLeg, kRFoot},
+                          {kNeck, kLUpLeg},   {kNeck, kRUpLeg},    {kLArm, kRArm},     {kLUpLeg, kRUpLeg}};
+  double want = 0.0, have = 0.0;
+  for (const auto& b : bones) {
+    want += (j[b[0]] - j[b[1]]).norm();
+    have += (rest[b[0]] - rest[b[1]]).norm();
+  }
+  return standard.scaled(want / have);
+}
+
+JointFit fit_pose_to_joints(const BodyShape& shape, const std::vector<Eigen::Vector3d>& targets, const BodyPose* start,
+                            int iterations) {
+  if (targets.size() != 14) throw InputError("joint fit: expected the 14 CMU joints");
+  BodyPose pose;
+  if (start) {
+    pose = *start;
+  } else {
+    pose.root_position = 0.5 * (targets[kLUpLeg] + targets[kRUpLeg]);
+    pose.root_rotation = vector_from_rotation(torso_rotation(targets));
+  }
+  JointFit fit;
+  const double lambda = 1e-4;  // keeps twists (unseen by joints) where they start
+  for (fit.iterations = 0; fit.iterations < iterations; ++fit.iterations) {
+    const Kinematics kin = forward_kinematics(shape, pose);
+    const std::vector<Eigen::Vector3d> joints = cmu_joints(shape, kin);
+    Eigen::MatrixXd H = Eigen::MatrixXd::Identity(kPoseParameterCount, kPoseParameterCount) * lambda;
+    Eigen::VectorXd g = Eigen::VectorXd::Zero(kPoseParameterCount);
+    for (int i = 0; i < 14; ++i) {
+      const Eigen::Matrix<double, 3, Eigen::Dynamic> J = point_jacobian(pose, kin, part_carrying_cmu_joint(i), joints[i]);
+      const Eigen::Vector3d r = joints[i] - targets[i];
+      H += J.transpose() * J;
+      g += J.transpose() * r;
+    }
+    const Eigen::VectorXd delta = H.ldlt().solve(-g);
+    pose = clamp_to_limits(pose_from_vector(pose_to_vector(pose) + delta));
+    if (delta.norm() < 1e-7) break;
+  }
+  const std::vector<Eigen::Vector3d> joints = cmu_joints(shape, forward_kinematics(shape, pose));
+  double sum = 0.0;
+  for (int i = 0; i < 14; ++i) sum += (joints[i] - targets[i]).squaredNorm();
+  fit.pose = pose;
+  fit.rms_m = std::sqrt(sum / 14.0);
+  return fit;
+}
+
+}  // namespace kagemusha

@@ -1,0 +1,45 @@
+#include "kagemusha/pipeline/take_update.h"
+
+#include <algorithm>
+
+#include "kagemusha/take/take_io.h"
+
+namespace kagemusha {
+namespace fs = std::filesystem;
+namespace {
+
+// Copy everything of the old take but its manifest into the staging folder.
+void copy_take_payload(const fs::path& from, const fs::path& staging) {
+  for (const auto& entry : fs::directory_iterator(from)) {
+    if (entry.path().filename() == kTakeManifestName) continue;
+    fs::copy(entry.path(), staging / entry.path().filename(),
+             fs::copy_options::recursive | fs::copy_options::overwrite_existing);
+  }
+}
+
+}  // namespace
+
+void write_updated_take(const fs::path& source_dir, const fs::path& target_dir, const Take& take) {
+  write_take(target_dir, take, [&](const fs::path& staging) { copy_take_payload(source_dir, staging); });
+}
+
+void add_flag(FrameQuality& q, const std::string& flag) {
+  if (!has_flag(q, flag)) q.flags.push_back(flag);
+}
+
+void remove_flag(FrameQuality& q, const std::string& flag) {
+  q.flags.erase(std::remove(q.flags.begin(), q.flags.end(), flag), q.flags.end());
+}
+
+bool has_flag(const FrameQuality& q, const std::string& flag) {
+  return std::find(q.flags.begin(), q.flags.end(), flag) != q.flags.end();
+}
+
+void replace_stage(Take& take, const TakeStage& stage) {
+  take.stages.erase(std::remove_if(take.stages.begin(), take.stages.end(),
+                                   [&](const TakeStage& s) { return s.name == stage.name; }),
+                    take.stages.end());
+  take.stages.push_back(stage);
+}
+
+}  // namespace kagemusha

@@ -1,0 +1,322 @@
+#include "kagemusha/pipeline/tracking_job.h"
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+#include <optional>
+
+#include <opencv2/imgproc.hpp>
+
+#include "kagemusha/acquire/video_source.h"
+#include "kagemusha/initialise/initial_pose.h"
+#include "kagemusha/pipeline/take_update.h"
+#include "kagemusha/take/pose_json.h"
+#include "kagemusha/take/take_io.h"
+#include "kagemusha/track/shape_refinement.h"
+#include "kagemusha/util/errors.h"
+#include "kagemusha/util/timing.h"
+#include "kagemusha/version.h"
+
+namespace kagemusha {
+namespace fs = std::filesystem;
+namespace {
+
+// Flags this stage owns (cleared before a re-run).
+const char* const kLost = "track_lost";
+const char* const kReinitialised = "reinitialised";
+const char* const kAnchor = "track_anchor";
+
+// The initial-pose record of a frame: kept under "initial" once tracked.
+const nlohmann::json* initial_record(const TakeFrame& f) {
+  if (!f.pose) return nullptr;
+  if (f.pose->contains("initial")) return &f.pose->at("initial");
+  const std::string source = f.pose->value("source", "");
+  return source == "flow" ? nullptr : &*f.pose;
+}
+
+bool usable_initial_pose(const TakeFrame& f) {
+  return initial_record(f) && (has_flag(f.quality, "init_confident") || has_flag(f.quality, "init_manual"));
+}
+
+// Hand-set frames first (the user knows best), else the first confident one.
+int choose_anchor(const std::vector<TakeFrame>& frames) {
+  for (size_t i = 0; i < frames.size(); ++i)
+    if (has_flag(frames[i].quality, "init_manual") && initial_record(frames[i])) return static_cast<int>(i);
+  for (size_t i = 0; i < frames.size(); ++i)
+    if (usable_initial_pose(frames[i])) return static_cast<int>(i);
+  return -1;
+}
+
+double long_side_of_mask(const cv::Mat& mask) {
+  const cv::Rect box = cv::boundingRect(mask);
+  return std::max(box.width, box.height);
+}
+
+double pose_confidence(double iou) { return std::clamp((iou - 0.3) / 0.5, 0.0, 1.0); }
+
+double median_of(std::vector<double> v) {
+  if (v.empty()) return 0.0;
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2), v.end());
+  return v[v.size() / 2];
+}
+
+// What the tracker made of one frame.
+struct FrameResult {
+  std::optional<BodyPose> pose;  // camera frame
+  double iou = 0.0;
+  bool lost = false;
+  bool reinitialised = false;
+  int segment = -1;              // frames of one segment were tracked without a restart
+};
+
+// Runs the tracker over frames in one direction, restarting on confident
+// initial poses when the track is lost.
+class DirectionalPass {
+ public:
+  DirectionalPass(FlowTracker& tracker, const TrackingJobOptions& o, const Take& take, const CameraModel& camera,
+                  std::vector<FrameResult>& results, int& segments)
+      : tracker_(tracker), o_(o), take_(take), camera_(camera), results_(results), segments_(segments) {}
+
+  void start(size_t i, const TrackerFrame& frame, const BodyPose& camera_pose) {
+    tracker_.reset(frame, camera_pose);
+    segment_ = segments_++;
+    FrameResult& r = results_[i];
+    r.pose = camera_pose;
+    r.iou = tracker_.silhouette_iou(camera_pose, frame);
+    r.segment = segment_;
+    bad_ = 0;
+    lost_ = false;
+    started_ = true;
+  }
+
+  void step(size_t i, const TrackerFrame& frame) {
+    FrameResult& r = results_[i];
+    if (!started_ || frame.mask.empty() || cv::countNonZero(frame.mask) == 0) {
+      // No person here: nothing to follow; the track must restart after it.
+      r.lost = started_;
+      lost_ = started_;
+      if (started_ && try_restart(i, frame)) return;
+      if (started_ && !frame.mask.empty()) tracker_.reset(frame, tracker_.pose());
+      return;
+    }
+    if (lost_ && try_restart(i, frame)) return;
+    const TrackStep s = tracker_.track(frame);
+    r.pose = s.pose;
+    r.iou = s.iou;
+    r.segment = segment_;
+    bad_ = s.iou < o_.lost_iou ? bad_ + 1 : 0;
+    if (bad_ >= o_.lost_after) lost_ = true;
+    r.lost = lost_;
+    if (lost_) try_restart(i, frame);
+  }
+
+ private:
+  bool try_restart(size_t i, const TrackerFrame& frame) {
+    if (!o_.recovery || !usable_initial_pose(take_.frames[i]) || frame.mask.empty()) return false;
+    const BodyPose world = pose_from_json(*initial_record(take_.frames[i]), "initial pose");
+    start(i, frame, pose_world_to_camera(world, camera_));
+    results_[i].reinitialised = true;
+    return true;
+  }
+
+  FlowTracker& tracker_;
+  const TrackingJobOptions& o_;
+  const Take& take_;
+  const CameraModel& camera_;
+  std::vector<FrameResult>& results_;
+  int& segments_;
+  int segment_ = -1;
+  int bad_ = 0;
+  bool lost_ = false;
+  bool started_ = false;
+};
+
+// Smooth each segment's poses on their own: a restart is a cut.
+void smooth_segments(std::vector<FrameResult>& results, double sigma, int segments) {
+  for (int s = 0; s < segments; ++s) {
+    std::vector<size_t> members;
+    for (size_t i = 0; i < results.size(); ++i)
+      if (results[i].segment == s && results[i].pose) members.push_back(i);
+    std::vector<BodyPose> track;
+    for (size_t i : members) track.push_back(*results[i].pose);
+    const std::vector<BodyPose> smooth = smooth_pose_track(track, sigma);
+    for (size_t k = 0; k < members.size(); ++k) results[members[k]].pose = smooth[k];
+  }
+}
+
+nlohmann::json tracked_record(const TakeFrame& frame, const FrameResult& r, const BodyPose& world) {
+  nlohmann::json pose = pose_to_json(world);
+  pose["confidence"] = pose_confidence(r.iou);
+  pose["source"] = "flow";
+  pose["iou"] = r.iou;
+  if (const nlohmann::json* initial = initial_record(frame)) {
+    nlohmann::json keep = *initial;
+    keep.erase("initial");
+    pose["initial"] = keep;
+  }
+  return pose;
+}
+
+}  // namespace
+
+nlohmann::json TrackingJobReport::to_json() const {
+  return {{"frames", frames},
+          {"anchor_frame", anchor_frame},
+          {"lost_frames", lost_frames},
+          {"reinitialised_frames", reinitialised_frames},
+          {"iou_mean", iou_mean},
+          {"iou_median", iou_median},
+          {"seconds", seconds},
+          {"seconds_decode", seconds_decode},
+          {"seconds_track", seconds_track},
+          {"frames_per_second", frames_per_second},
+          {"work_scale", work_scale},
+          {"width_iou_before", width_iou_before},
+          {"width_iou_after", width_iou_after}};
+}
+
+TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCallback& progress) {
+  const auto t0 = Clock::now();
+  Take take = read_take(o.take);
+  if (take.frames.empty()) throw InputError(o.take.string() + ": the take has no frames");
+  if (o.smoothing < 0) throw InputError("smoothing must be 0 (off) or a positive number of frames");
+  const int anchor = choose_anchor(take.frames);
+  if (anchor < 0)
+    throw InputError(o.take.string() + ": no frame has a confident initial pose; run ./kagemusha init first, or pose "
+                     "a frame by hand in Blender (Kagemusha > Initial Pose)");
+  const CameraModel& camera = take.camera;
+  const BodyShape shape = take.body_model ? shape_from_json(*take.body_model, "body_model") : BodyShape::standard_adult();
+  const TakeFrame& anchor_frame = take.frames[static_cast<size_t>(anchor)];
+  const cv::Mat anchor_mask = read_mask_png(o.take / anchor_frame.mask);
+  const double scale = tracking_work_scale(long_side_of_mask(anchor_mask), o.work_person_size);
+  FlowTracker tracker(shape, camera, scale, o.tracker);
+
+  TrackingJobReport rep;
+  rep.anchor_frame = anchor_frame.index;
+  rep.work_scale = scale;
+  std::vector<FrameResult> results(take.frames.size());
+  int segments = 0;
+  const BodyPose anchor_pose = pose_world_to_camera(pose_from_json(*initial_record(anchor_frame), "initial pose"), camera);
+
+  // One forward read of the video: frames before the anchor are kept at the
+  // working size for the backward pass; from the anchor on they are tracked
+  // as they come.
+  VideoSource video(take.source.path);
+  video.seek(take.frames.front().index);
+  std::vector<TrackerFrame> before;
+  TrackerFrame anchor_prepared;
+  DirectionalPass forward(tracker, o, take, camera, results, segments);
+  // Part widths: once enough well-tracked frames have been seen, fit the
+  // model's cross-sections to their masks and go on with the refined shape.
+  BodyShape tracked_shape = shape;
+  std::vector<ShapeSample> width_samples;
+  bool widths_refined = !o.refine_widths;
+  const auto collect_width_sample = [&](const FrameResult& r, const TrackerFrame& frame, size_t i) {
+    if (widths_refined || !r.pose || r.iou < 0.55 || i % 3 != 0) return;
+    width_samples.push_back({*r.pose, frame.mask});
+    if (width_samples.size() < 12) return;
+    const WidthRefinement w = refine_part_widths(tracked_shape, width_samples, tracker.work_camera());
+    tracked_shape = w.shape;
+    tracker.set_shape(tracked_shape);
+    rep.width_iou_before = w.iou_before;
+    rep.width_iou_after = w.iou_after;
+    widths_refined = true;
+  };
+  cv::Mat image;
+  for (size_t i = 0; i < take.frames.size(); ++i) {
+    const TakeFrame& f = take.frames[i];
+    report_progress(progress, 0.9 * static_cast<double>(i) / take.frames.size(), "tracking, frame " + std::to_string(f.index));
+    auto td = Clock::now();
+    if (video.position() != f.index) video.seek(f.index);
+    if (!video.read(image))
+      throw VideoError(take.source.path + ": the video ends at frame " + std::to_string(f.index) + ", before the take does");
+    const cv::Mat mask = f.mask.empty() ? cv::Mat() : read_mask_png(o.take / f.mask);
+    TrackerFrame frame = tracker.prepare(image, mask);
+    rep.seconds_decode += seconds_since(td);
+    const auto tt = Clock::now();
+    if (static_cast<int>(i) < anchor) {
+      before.push_back(std::move(frame));
+    } else if (static_cast<int>(i) == anchor) {
+      forward.start(i, frame, anchor_pose);
+      anchor_prepared = frame;
+    } else {
+      forward.step(i, frame);
+      collect_width_sample(results[i], frame, i);
+    }
+    rep.seconds_track += seconds_since(tt);
+  }
+  const auto tb = Clock::now();
+  DirectionalPass backward(tracker, o, take, camera, results, segments);
+  if (!before.empty()) {
+    // The anchor opens both passes; its own result stays the forward one's.
+    const FrameResult anchor_result = results[static_cast<size_t>(anchor)];
+    backward.start(static_cast<size_t>(anchor), anchor_prepared, anchor_pose);
+    results[static_cast<size_t>(anchor)] = anchor_result;
+    for (int i = anchor - 1; i >= 0; --i) {
+      report_progress(progress, 0.9, "tracking backwards, frame " + std::to_string(take.frames[static_cast<size_t>(i)].index));
+      backward.step(static_cast<size_t>(i), before[static_cast<size_t>(i)]);
+    }
+  }
+  rep.seconds_track += seconds_since(tb);
+
+  smooth_segments(results, o.smoothing, segments);
+  std::vector<double> ious;
+  for (size_t i = 0; i < take.frames.size(); ++i) {
+    TakeFrame& f = take.frames[i];
+    FrameResult& r = results[i];
+    for (const char* flag : {kLost, kReinitialised, kAnchor}) remove_flag(f.quality, flag);
+    if (static_cast<int>(i) == anchor) add_flag(f.quality, kAnchor);
+    if (r.lost) {
+      add_flag(f.quality, kLost);
+      rep.lost_frames.push_back(f.index);
+    }
+    if (r.reinitialised) {
+      add_flag(f.quality, kReinitialised);
+      rep.reinitialised_frames.push_back(f.index);
+    }
+    if (!r.pose) continue;
+    if (!f.mask.empty() && o.smoothing > 0) {
+      // The agreement reported is that of the pose stored (after smoothing).
+      // Re-measuring costs one render per frame at the working size.
+      TrackerFrame masked;
+      masked.mask = tracker.prepare_mask(read_mask_png(o.take / f.mask));
+      r.iou = tracker.silhouette_iou(*r.pose, masked);
+    }
+    f.pose = tracked_record(f, r, pose_camera_to_world(*r.pose, camera));
+    ious.push_back(r.iou);
+    ++rep.frames;
+  }
+  rep.iou_mean = ious.empty() ? 0.0 : std::accumulate(ious.begin(), ious.end(), 0.0) / ious.size();
+  rep.iou_median = median_of(ious);
+
+  if (o.refine_widths && rep.width_iou_after > 0) {
+    nlohmann::json body = shape_to_json(tracked_shape);
+    if (take.body_model && take.body_model->contains("height_source")) body["height_source"] = take.body_model->at("height_source");
+    body["widths_source"] = "tracking";
+    take.body_model = body;
+  }
+  TakeStage stage;
+  stage.name = "tracking";
+  stage.software_version = kVersion;
+  stage.settings = {{"work_person_size", o.work_person_size},
+                    {"smoothing", o.smoothing},
+                    {"recovery", o.recovery},
+                    {"lost_iou", o.lost_iou},
+                    {"lost_after", o.lost_after},
+                    {"silhouette_term", o.tracker.use_silhouette},
+                    {"refine_widths", o.refine_widths},
+                    {"pyramid_levels", o.tracker.pyramid_levels},
+                    {"iterations_per_level", o.tracker.iterations_per_level}};
+  rep.seconds = seconds_since(t0);
+  rep.frames_per_second = rep.seconds > 0 ? rep.frames / rep.seconds : 0.0;
+  stage.seconds = rep.seconds;
+  stage.finished_utc = utc_now_iso8601();
+  stage.summary = rep.to_json();
+  replace_stage(take, stage);
+  report_progress(progress, 0.97, "writing the take");
+  write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take);
+  report_progress(progress, 1.0, "tracking done");
+  return rep;
+}
+
+}  // namespace kagemusha
