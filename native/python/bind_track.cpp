@@ -33,6 +33,9 @@ TrackerSettings tracker_settings(const py::dict& d) {
     if (k == "pyramid_levels") s.pyramid_levels = value.cast<int>();
     else if (k == "iterations_per_level") s.iterations_per_level = value.cast<int>();
     else if (k == "use_silhouette") s.use_silhouette = value.cast<bool>();
+    else if (k == "limb_search") s.limb_search = value.cast<bool>();
+    else if (k == "reselect_outline") s.reselect_outline = value.cast<bool>();
+    else if (k == "silhouette_reach") s.silhouette_reach = value.cast<double>();
     else if (k == "mask_to_model") s.mask_to_model = value.cast<bool>();
     else if (k == "silhouette_weight") s.silhouette_weight = value.cast<double>();
     else if (k == "silhouette_sigma") s.silhouette_sigma = value.cast<double>();

@@ -71,3 +71,21 @@ def flip_kind(estimate, truth, names):
 def _default_names():
     return ["Head", "Neck", "LeftArm", "LeftForeArm", "LeftHand", "RightArm", "RightForeArm", "RightHand",
             "LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot"]
+
+
+def procrustes_joint_errors(estimate, truth):
+    """Per-joint distance after the best similarity transform (rotation, scale, translation) of
+    the estimate onto the truth (Umeyama's least squares): PA-MPJPE's per-joint terms.
+
+    Unlike aligned_joint_errors this forgives a wrong facing too, so it measures the
+    articulation alone.
+    """
+    e = np.asarray(estimate, float)
+    t = np.asarray(truth, float)
+    ec, tc = e - e.mean(axis=0), t - t.mean(axis=0)
+    u, s, vt = np.linalg.svd(tc.T @ ec)
+    d = np.sign(np.linalg.det(u @ vt))
+    fix = np.diag([1.0, 1.0, d])
+    rotation = u @ fix @ vt
+    scale = float(np.trace(np.diag(s) @ fix) / max((ec * ec).sum(), 1e-12))
+    return np.linalg.norm(scale * ec @ rotation.T - tc, axis=1)

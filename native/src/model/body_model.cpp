@@ -262,7 +262,7 @@ BodyPose pose_from_vector(const Eigen::VectorXd& v) {
 }
 
 Eigen::Matrix<double, 3, Eigen::Dynamic> point_jacobian(const BodyPose& pose, const Kinematics& kin, Part p,
-                                                        const Eigen::Vector3d& point) {
+                                                        const Eigen::Vector3d& point, bool local_root) {
   Eigen::Matrix<double, 3, Eigen::Dynamic> J = Eigen::Matrix<double, 3, Eigen::Dynamic>::Zero(3, kPoseParameterCount);
   // A joint's rotation turns everything below it about the joint centre c:
   // d p / d theta = -[p - c]x * R_parent * E(theta) * Jr(theta), with R_parent*E
@@ -270,13 +270,28 @@ Eigen::Matrix<double, 3, Eigen::Dynamic> point_jacobian(const BodyPose& pose, co
   for (Part a = p;; a = parent_of(a)) {
     const PartFrame& f = kin.parts[index(a)];
     const Eigen::Vector3d& theta = (a == Part::kTorso) ? pose.root_rotation : pose.joint_rotation[index(a)];
-    const Eigen::Matrix3d block = -skew(point - f.joint) * f.rotation * right_jacobian(theta);
+    const bool local = local_root && a == Part::kTorso;
+    const Eigen::Matrix3d block = -skew(point - f.joint) * f.rotation * (local ? Eigen::Matrix3d::Identity() : right_jacobian(theta));
     const int column = (a == Part::kTorso) ? 3 : joint_parameter_offset(a);
     J.block<3, 3>(0, column) = block;
     if (a == Part::kTorso) break;
   }
   J.block<3, 3>(0, 0) = Eigen::Matrix3d::Identity();
   return J;
+}
+
+BodyPose apply_pose_step(const BodyPose& pose, const Eigen::VectorXd& delta) {
+  BodyPose out = pose_from_vector(pose_to_vector(pose) + delta);
+  out.root_rotation = vector_from_rotation(rotation_from_vector(pose.root_rotation) *
+                                           rotation_from_vector(delta.segment<3>(3)));
+  return out;
+}
+
+Eigen::VectorXd pose_difference(const BodyPose& to, const BodyPose& from) {
+  Eigen::VectorXd d = pose_to_vector(to) - pose_to_vector(from);
+  d.segment<3>(3) = vector_from_rotation(rotation_from_vector(from.root_rotation).transpose() *
+                                         rotation_from_vector(to.root_rotation));
+  return d;
 }
 
 const std::vector<std::string>& cmu_joint_names() {

@@ -69,13 +69,13 @@ JointFit fit_pose_to_joints(const BodyShape& shape, const std::vector<Eigen::Vec
     Eigen::MatrixXd H = Eigen::MatrixXd::Identity(kPoseParameterCount, kPoseParameterCount) * lambda;
     Eigen::VectorXd g = Eigen::VectorXd::Zero(kPoseParameterCount);
     for (int i = 0; i < 14; ++i) {
-      const Eigen::Matrix<double, 3, Eigen::Dynamic> J = point_jacobian(pose, kin, part_carrying_cmu_joint(i), joints[i]);
+      const Eigen::Matrix<double, 3, Eigen::Dynamic> J = point_jacobian(pose, kin, part_carrying_cmu_joint(i), joints[i], true);
       const Eigen::Vector3d r = joints[i] - targets[i];
       H += J.transpose() * J;
       g += J.transpose() * r;
     }
     const Eigen::VectorXd delta = H.ldlt().solve(-g);
-    pose = clamp_to_limits(pose_from_vector(pose_to_vector(pose) + delta));
+    pose = clamp_to_limits(apply_pose_step(pose, delta));
     if (delta.norm() < 1e-7) break;
   }
   const std::vector<Eigen::Vector3d> joints = cmu_joints(shape, forward_kinematics(shape, pose));

@@ -2,8 +2,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdio>
-#include <cstdlib>
 #include <limits>
 
 #include <Eigen/Cholesky>
@@ -98,7 +96,9 @@ ChainBlocks chain_blocks(const BodyPose& pose, const Kinematics& kin) {
       const PartFrame& f = kin.parts[index(a)];
       const bool root = a == Part::kTorso;
       const Eigen::Vector3d& theta = root ? pose.root_rotation : pose.joint_rotation[index(a)];
-      b.links[i].push_back({root ? 3 : joint_parameter_offset(a), f.joint, f.rotation * right_jacobian(theta)});
+      // The root turns in its own frame (apply_pose_step): no right Jacobian.
+      b.links[i].push_back({root ? 3 : joint_parameter_offset(a), f.joint,
+                            root ? f.rotation : Eigen::Matrix3d(f.rotation * right_jacobian(theta))});
       if (root) break;
     }
   }
@@ -148,11 +148,6 @@ Eigen::VectorXd damping(const TrackerSettings& s) {
   return d;
 }
 
-Eigen::Vector3d wrap_rotation(const Eigen::Vector3d& theta) {
-  const double a = theta.norm();
-  return a > kPi ? Eigen::Vector3d(theta * (1.0 - 2.0 * kPi / a)) : theta;
-}
-
 // The mask's signed distance (positive outside, pixels) and its gradient.
 struct MaskField {
   cv::Mat distance, grad_x, grad_y;
@@ -189,6 +184,13 @@ double median_of(std::vector<double> v) {
   if (v.empty()) return 0.0;
   std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2), v.end());
   return v[v.size() / 2];
+}
+
+cv::Mat eroded_mask(const cv::Mat& mask) {
+  if (mask.empty()) return {};
+  cv::Mat out;
+  cv::erode(mask, out, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(5, 5)));
+  return out;
 }
 
 }  // namespace
@@ -257,6 +259,7 @@ void FlowTracker::reset(const TrackerFrame& frame, const BodyPose& pose) {
   previous_ = build_pyramid(frame.grey);
   pose_ = clamp_to_limits(pose);
   velocity_ = Eigen::VectorXd::Zero(kParams);
+  previous_mask_ = eroded_mask(frame.mask);
   started_ = true;
 }
 
@@ -277,8 +280,6 @@ TrackStep FlowTracker::track(const TrackerFrame& frame) {
   // camera and not hidden by a nearer part (the rasteriser's depth order).
   const Kinematics kin0 = forward_kinematics(shape_, pose_);
   const ModelImage labels = render_model(shape_, kin0, work_camera_, false);
-  cv::Mat model_inside;
-  cv::distanceTransform(labels.mask(), model_inside, cv::DIST_L2, 3);
   struct FlowPoint {
     Part part;
     Eigen::Vector3d local;
@@ -286,11 +287,11 @@ TrackStep FlowTracker::track(const TrackerFrame& frame) {
   };
   struct OutlinePoint {
     Part part;
-    Eigen::Vector3d local;
+    Eigen::Vector3d local, normal;  // part frame
   };
   std::vector<FlowPoint> flow;
-  std::vector<OutlinePoint> outline;
-  for (const SurfacePoint& s : model_surface(shape_, settings_)) {
+  const std::vector<SurfacePoint> surface = model_surface(shape_, settings_);
+  for (const SurfacePoint& s : surface) {
     const PartFrame& f = kin0.parts[index(s.part)];
     const Eigen::Vector3d X = f.joint + f.rotation * s.local;
     if (X.z() <= 0.05) continue;
@@ -298,6 +299,10 @@ TrackStep FlowTracker::track(const TrackerFrame& frame) {
     if (!inside(previous_[0].image, x.x(), x.y())) continue;
     const uint8_t label = labels.labels.at<uint8_t>(static_cast<int>(std::lround(x.y())), static_cast<int>(std::lround(x.x())));
     const double facing = -(f.rotation * s.normal).dot(X.normalized());
+    const int row = static_cast<int>(std::lround(x.y())), col = static_cast<int>(std::lround(x.x()));
+    // Only points well inside the previous frame's mask: a model point that
+    // falls on the background would tie the limb to the static scene.
+    if (!previous_mask_.empty() && previous_mask_.at<uint8_t>(row, col) == 0) continue;
     if (label == index(s.part) && facing > 0.15) {
       FlowPoint fp{s.part, s.local, std::vector<float>(static_cast<size_t>(levels))};
       bool ok = true;
@@ -308,9 +313,6 @@ TrackStep FlowTracker::track(const TrackerFrame& frame) {
       }
       if (ok) flow.push_back(std::move(fp));
     }
-    const float edge = model_inside.at<float>(static_cast<int>(std::lround(x.y())), static_cast<int>(std::lround(x.x())));
-    if (std::abs(facing) < 0.25 && (label == index(s.part) || label == kNoPart) && edge <= 2.0f)
-      outline.push_back({s.part, s.local});
   }
 
   const bool silhouette = settings_.use_silhouette && !frame.mask.empty() && cv::countNonZero(frame.mask) > 0;
@@ -320,112 +322,203 @@ TrackStep FlowTracker::track(const TrackerFrame& frame) {
   const Eigen::VectorXd prior = damping(settings_);
   // Start from (and hold the prior at) the pose moved on by part of the last
   // frame's change: limbs in full swing keep going.
-  const Eigen::VectorXd previous = pose_to_vector(pose_);
   const Eigen::VectorXd start =
-      pose_to_vector(clamp_to_limits(pose_from_vector(previous + settings_.predict * velocity_)));
+      pose_to_vector(clamp_to_limits(apply_pose_step(pose_, settings_.predict * velocity_)));
   Eigen::VectorXd s = start;
-  const double sil_w = settings_.silhouette_weight / (settings_.silhouette_sigma * settings_.silhouette_sigma);
-  const double int_w = 1.0 / (settings_.intensity_sigma * settings_.intensity_sigma);
+  const BodyPose start_pose = pose_from_vector(start);
+  const TrackerSettings& cfg = settings_;
+  const double reach = cfg.silhouette_reach / cfg.silhouette_sigma;
   TrackStep step;
   std::vector<double> residuals;
-  for (int l = levels - 1; l >= 0; --l) {
+  int outline_rows = 0;
+
+  // The outline: surface points on the rim of the model's silhouette at the
+  // pose being refined (the rim slides over the surface as the body turns,
+  // so it is chosen again at every iteration), not hidden by a nearer part.
+  std::vector<OutlinePoint> outline;
+  const auto select_outline = [&](const Eigen::VectorXd& v) {
+    outline.clear();
+    const Kinematics kin = forward_kinematics(shape_, pose_from_vector(v));
+    const ModelImage image = render_model(shape_, kin, work_camera_, false);
+    cv::Mat inside_model;
+    cv::distanceTransform(image.mask(), inside_model, cv::DIST_L2, 3);
+    for (const SurfacePoint& sp : surface) {
+      const PartFrame& f = kin.parts[index(sp.part)];
+      const Eigen::Vector3d X = f.joint + f.rotation * sp.local;
+      if (X.z() <= 0.05) continue;
+      const Eigen::Vector2d x = work_camera_.project_camera_point(X);
+      if (!inside(inside_model, x.x(), x.y())) continue;
+      const double facing = -(f.rotation * sp.normal).dot(X.normalized());
+      if (std::abs(facing) >= 0.25) continue;
+      const int row = static_cast<int>(std::lround(x.y())), col = static_cast<int>(std::lround(x.x()));
+      const uint8_t label = image.labels.at<uint8_t>(row, col);
+      if ((label == index(sp.part) || label == kNoPart) && inside_model.at<float>(row, col) <= 2.0f)
+        outline.push_back({sp.part, sp.local, sp.normal});
+    }
+  };
+
+  // The robust cost at pose vector `v` on pyramid level `l` (Huber on every
+  // residual over its sigma, plus the prior); with `ne` also the linearised
+  // system, rows weighted by the Huber weights (iteratively reweighted).
+  const auto evaluate = [&](const Eigen::VectorXd& v, int l, NormalEquations* ne) {
     const Level& level = current[static_cast<size_t>(l)];
-    for (int it = 0; it < settings_.iterations_per_level; ++it) {
-      const BodyPose pose = pose_from_vector(s);
-      const Kinematics kin = forward_kinematics(shape_, pose);
-      const ChainBlocks blocks = chain_blocks(pose, kin);
+    const BodyPose pose = pose_from_vector(v);
+    const Kinematics kin = forward_kinematics(shape_, pose);
+    const ChainBlocks blocks = ne ? chain_blocks(pose, kin) : ChainBlocks{};
+    double cost = 0.5 * prior.dot(pose_difference(pose, start_pose).cwiseAbs2());
+    const auto add = [&](Part part, const Eigen::Vector3d& X, const Eigen::Vector3d& direction, double r, double sigma,
+                         double threshold, double weight) {
+      const double u = std::abs(r / sigma);
+      cost += weight * (u <= threshold ? 0.5 * u * u : threshold * u - 0.5 * threshold * threshold);
+      if (ne) ne->add(make_row(blocks, part, X, direction), r, weight / (sigma * sigma) * huber_weight(u, threshold));
+    };
+    if (ne) residuals.clear();
+    Eigen::Matrix<double, 2, 3> Jp;
+    for (const FlowPoint& fp : flow) {
+      const Eigen::Vector3d X = kin.to_reference(fp.part, fp.local);
+      if (X.z() <= 0.05) continue;
+      const Eigen::Vector2d x = level.camera.project_camera_point(X, &Jp);
+      if (!inside(level.image, x.x(), x.y())) continue;
+      const double r = bilinear(level.image, x.x(), x.y()) - fp.brightness[static_cast<size_t>(l)];
+      const Eigen::RowVector2d grad(bilinear(level.grad_x, x.x(), x.y()), bilinear(level.grad_y, x.x(), x.y()));
+      add(fp.part, X, (grad * Jp).transpose(), r, cfg.intensity_sigma, cfg.huber, 1.0);
+      if (ne) residuals.push_back(std::abs(r));
+    }
+    if (!silhouette) return cost;
+    // Model outline -> the mask's edge (the signed distance should be 0).
+    // Each outline point carries its outward normal in the image, so a point
+    // is only pulled to an edge that faces the same way.
+    struct Projected {
+      Eigen::Vector2d x, normal;
+      Eigen::Vector3d X;
+      Part part;
+    };
+    std::vector<Projected> projected;
+    int rows = 0;
+    for (const OutlinePoint& op : outline) {
+      const PartFrame& f = kin.parts[index(op.part)];
+      const Eigen::Vector3d X = f.joint + f.rotation * op.local;
+      if (X.z() <= 0.05) continue;
+      const Eigen::Vector2d x = work_camera_.project_camera_point(X, &Jp);
+      if (!inside(field.distance, x.x(), x.y())) continue;
+      const Eigen::Vector2d n2 = Jp * (f.rotation * op.normal);
+      if (n2.norm() < 1e-9) continue;
+      projected.push_back({x, n2.normalized(), X, op.part});
+      const double r = bilinear(field.distance, x.x(), x.y());
+      const Eigen::RowVector2d grad(bilinear(field.grad_x, x.x(), x.y()), bilinear(field.grad_y, x.x(), x.y()));
+      // Deep inside the mask with the nearest edge behind it: the outline
+      // lies over another part of the person, which says nothing here.
+      if (r < -2.0 && grad.dot(projected.back().normal) < 0.0) continue;
+      add(op.part, X, (grad * Jp).transpose(), r, cfg.silhouette_sigma, cfg.huber, cfg.silhouette_weight);
+      ++rows;
+    }
+    if (ne) outline_rows = rows;
+    if (!cfg.mask_to_model) return cost;
+    // The mask's edge -> the nearest outline point facing the same way, for
+    // mask the model does not reach yet (a limb in full swing).
+    for (const Eigen::Vector2d& c : field.contour) {
+      Eigen::Vector2d nc(bilinear(field.grad_x, c.x(), c.y()), bilinear(field.grad_y, c.x(), c.y()));
+      if (nc.norm() < 1e-6) continue;
+      nc.normalize();
+      int best = -1;
+      double best_d2 = std::numeric_limits<double>::infinity();
+      for (size_t i = 0; i < projected.size(); ++i) {
+        if (projected[i].normal.dot(nc) < 0.3) continue;
+        const double d2 = (projected[i].x - c).squaredNorm();
+        if (d2 < best_d2) {
+          best_d2 = d2;
+          best = static_cast<int>(i);
+        }
+      }
+      if (best < 0 || best_d2 < 9.0) continue;  // within 3 px: matched already
+      const Projected& p = projected[static_cast<size_t>(best)];
+      const Eigen::Vector2d e = p.x - c;
+      const double r = e.norm();
+      work_camera_.project_camera_point(p.X, &Jp);
+      add(p.part, p.X, ((e / r).transpose() * Jp).transpose(), r, cfg.silhouette_sigma, reach, cfg.silhouette_weight);
+    }
+    return cost;
+  };
+
+  for (int l = levels - 1; l >= 0; --l) {
+    for (int it = 0; it < cfg.iterations_per_level; ++it) {
+      if (silhouette && (cfg.reselect_outline || (l == levels - 1 && it == 0))) select_outline(s);
       NormalEquations ne;
-      residuals.clear();
-      Eigen::Matrix<double, 2, 3> Jp;
-      for (const FlowPoint& fp : flow) {
-        const Eigen::Vector3d X = kin.to_reference(fp.part, fp.local);
-        if (X.z() <= 0.05) continue;
-        const Eigen::Vector2d x = level.camera.project_camera_point(X, &Jp);
-        if (!inside(level.image, x.x(), x.y())) continue;
-        const double r = bilinear(level.image, x.x(), x.y()) - fp.brightness[static_cast<size_t>(l)];
-        const Eigen::RowVector2d grad(bilinear(level.grad_x, x.x(), x.y()), bilinear(level.grad_y, x.x(), x.y()));
-        const Eigen::Vector3d v = (grad * Jp).transpose();
-        ne.add(make_row(blocks, fp.part, X, v), r,
-               int_w * huber_weight(r / settings_.intensity_sigma, settings_.huber));
-        residuals.push_back(std::abs(r));
-      }
-      int outline_rows = 0;
-      if (silhouette) {
-        // Model outline -> the mask's edge (the signed distance should be 0).
-        std::vector<Eigen::Vector2d> projected;
-        std::vector<std::pair<Eigen::Vector3d, Part>> points;
-        for (const OutlinePoint& op : outline) {
-          const Eigen::Vector3d X = kin.to_reference(op.part, op.local);
-          if (X.z() <= 0.05) continue;
-          const Eigen::Vector2d x = work_camera_.project_camera_point(X, &Jp);
-          if (!inside(field.distance, x.x(), x.y())) continue;
-          const double r = bilinear(field.distance, x.x(), x.y());
-          const Eigen::RowVector2d grad(bilinear(field.grad_x, x.x(), x.y()), bilinear(field.grad_y, x.x(), x.y()));
-          ne.add(make_row(blocks, op.part, X, (grad * Jp).transpose()), r,
-                 sil_w * huber_weight(r / settings_.silhouette_sigma, settings_.huber));
-          projected.push_back(x);
-          points.emplace_back(X, op.part);
-          ++outline_rows;
-        }
-        // The mask's edge -> the nearest model outline point, for mask the
-        // model does not reach yet (a limb the outline term alone would let go).
-        for (const Eigen::Vector2d& c : settings_.mask_to_model ? field.contour : std::vector<Eigen::Vector2d>{}) {
-          int best = -1;
-          double best_d2 = std::numeric_limits<double>::infinity();
-          for (size_t i = 0; i < projected.size(); ++i) {
-            const double d2 = (projected[i] - c).squaredNorm();
-            if (d2 < best_d2) {
-              best_d2 = d2;
-              best = static_cast<int>(i);
-            }
-          }
-          // Edges within 3 px of the outline are matched already.
-          if (best < 0 || best_d2 < 9.0) continue;
-          const Eigen::Vector2d e = projected[static_cast<size_t>(best)] - c;
-          const double r = e.norm();
-          const auto& [X, part] = points[static_cast<size_t>(best)];
-          work_camera_.project_camera_point(X, &Jp);
-          const Eigen::RowVector2d u = (e / r).transpose();
-          ne.add(make_row(blocks, part, X, (u * Jp).transpose()), r,
-                 sil_w * huber_weight(r / settings_.silhouette_sigma, settings_.huber));
-        }
-      }
+      const double cost = evaluate(s, l, &ne);
       if (l == 0) {
         step.flow_points = static_cast<int>(residuals.size());
         step.outline_points = outline_rows;
       }
-      if (std::getenv("KGM_DEBUG")) {
-        double sr = 0; int n = 0; double sa = 0;
-        for (const OutlinePoint& op : outline) {
-          const Eigen::Vector3d X = kin.to_reference(op.part, op.local);
-          const Eigen::Vector2d x = work_camera_.project_camera_point(X);
-          if (!inside(field.distance, x.x(), x.y())) continue;
-          const double r = bilinear(field.distance, x.x(), x.y()); sr += r; sa += std::abs(r); ++n;
-        }
-        fprintf(stderr, "level %d it %d outline %d mean r %.3f mean|r| %.3f |g| %.3g\n", l, it, n, sr / std::max(n, 1), sa / std::max(n, 1), ne.g.norm());
-      }
       Eigen::MatrixXd H = ne.H;
       H.diagonal() += prior;
-      const Eigen::VectorXd rhs = -ne.g - prior.cwiseProduct(s - start);
-      const Eigen::VectorXd delta = H.ldlt().solve(rhs);
+      const Eigen::VectorXd rhs = -ne.g - prior.cwiseProduct(pose_difference(pose_from_vector(s), start_pose));
+      Eigen::VectorXd delta = H.ldlt().solve(rhs);
       if (!delta.allFinite()) break;
-      if (std::getenv("KGM_DEBUG")) {
-        Eigen::VectorXd lin = Eigen::VectorXd::Zero(1);
-        fprintf(stderr, "   delta pos %.4f rot %.4f joints max %.4f  g.delta %.3g dHd %.3g\n", delta.head<3>().norm(), delta.segment<3>(3).norm(), delta.tail(kParams - 6).cwiseAbs().maxCoeff(), ne.g.dot(delta), delta.dot(ne.H * delta));
+      // Accept the step only if the cost falls; else try shorter ones (the
+      // silhouette's correspondences make the cost far from quadratic).
+      bool accepted = false;
+      for (int tries = 0; tries < 4 && !accepted; ++tries, delta *= 0.5) {
+        const Eigen::VectorXd trial = pose_to_vector(clamp_to_limits(apply_pose_step(pose_from_vector(s), delta)));
+        const double trial_cost = evaluate(trial, l, nullptr);
+        if (trial_cost < cost) {
+          s = trial;
+          accepted = true;
+        }
       }
-      BodyPose next = pose_from_vector(s + delta);
-      next.root_rotation = wrap_rotation(next.root_rotation);
-      s = pose_to_vector(clamp_to_limits(next));
-      if (delta.norm() < 1e-5) break;
+      if (!accepted || delta.norm() < 1e-5) break;
     }
   }
-  velocity_ = s - previous;
+  if (silhouette && cfg.limb_search) s = pose_to_vector(search_limbs(pose_from_vector(s), frame.mask));
+  velocity_ = pose_difference(pose_from_vector(s), pose_);
   pose_ = pose_from_vector(s);
   step.pose = pose_;
   step.flow_residual = median_of(residuals);
   step.iou = silhouette_iou(pose_, frame);
   previous_ = current;
+  previous_mask_ = eroded_mask(frame.mask);
   return step;
+}
+
+// Render-and-compare over the limbs: gradients only see a little way, and a
+// limb in full swing (an arm thrown out, a leg lifted fast) can leave the
+// model's limb behind, inside the body's silhouette, where nothing pulls it.
+// Each limb is turned about the viewing ray through its joint (the motion a
+// single view sees best) and towards / away from the camera; a turn is kept
+// when the whole silhouette agrees better with the mask.
+BodyPose FlowTracker::search_limbs(const BodyPose& start, const cv::Mat& mask) const {
+  const auto iou_of = [&](const BodyPose& p) {
+    return mask_iou(render_model(shape_, forward_kinematics(shape_, p), work_camera_, false).mask(), mask);
+  };
+  BodyPose best = start;
+  double best_iou = iou_of(best);
+  const Part limbs[] = {Part::kLeftUpperArm, Part::kRightUpperArm, Part::kLeftThigh, Part::kRightThigh,
+                        Part::kLeftForearm,  Part::kRightForearm,  Part::kLeftShin,  Part::kRightShin};
+  for (const Part p : limbs) {
+    const Kinematics kin = forward_kinematics(shape_, best);
+    const PartFrame& f = kin.parts[index(p)];
+    const Eigen::Vector3d ray = f.joint.normalized();
+    const Eigen::Vector3d bone = (f.end - f.joint).normalized();
+    Eigen::Vector3d across = ray.cross(bone);  // turns the bone towards / away from the camera
+    if (across.norm() < 1e-6) across = ray.unitOrthogonal();
+    across.normalize();
+    BodyPose chosen = best;
+    for (const auto& [axis, angle] : std::initializer_list<std::pair<Eigen::Vector3d, double>>{
+             {ray, 0.35}, {ray, -0.35}, {ray, 0.7}, {ray, -0.7}, {across, 0.5}, {across, -0.5}}) {
+      // New part rotation = turn * old; the joint keeps the parent's frame.
+      const Eigen::Matrix3d turn = Eigen::AngleAxisd(angle, axis).toRotationMatrix();
+      const Eigen::Matrix3d local = f.parent_rotation.transpose() * turn * f.rotation;
+      BodyPose trial = best;
+      trial.joint_rotation[index(p)] = vector_from_rotation(local);
+      trial = clamp_to_limits(trial);
+      const double iou = iou_of(trial);
+      if (iou > best_iou + 0.003) {
+        best_iou = iou;
+        chosen = trial;
+      }
+    }
+    best = chosen;
+  }
+  return best;
 }
 
 std::vector<BodyPose> smooth_pose_track(const std::vector<BodyPose>& track, double sigma) {

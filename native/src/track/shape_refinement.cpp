@@ -8,11 +8,13 @@
 namespace kagemusha {
 namespace {
 
-BodyShape with_scales(const BodyShape& base, const std::array<double, kPartCount>& scale) {
+using Scales = std::array<double, 2 * kPartCount>;  // radius_x then radius_z factors, per part
+
+BodyShape with_scales(const BodyShape& base, const Scales& scale) {
   BodyShape s = base;
   for (int i = 0; i < kPartCount; ++i) {
-    s.parts[i].radius_x *= scale[i];
-    s.parts[i].radius_z *= scale[i];
+    s.parts[i].radius_x *= scale[2 * i];
+    s.parts[i].radius_z *= scale[2 * i + 1];
   }
   return s;
 }
@@ -30,32 +32,36 @@ WidthRefinement refine_part_widths(const BodyShape& shape, const std::vector<Sha
                                    const CameraModel& camera, double lowest, double highest) {
   if (samples.empty()) throw InputError("width refinement needs at least one frame");
   WidthRefinement out;
-  out.width_scale.fill(1.0);
+  Scales scales;
+  scales.fill(1.0);
   out.iou_before = mean_iou(shape, samples, camera);
   double best = out.iou_before;
-  // Torso first (it covers the most), then limbs outward, twice over.
+  // Torso first (it covers the most), then limbs outward, twice over; the
+  // width across the body and the depth front to back apart, since a side
+  // view sees the one and a front view the other.
   for (int round = 0; round < 2; ++round) {
-    for (int i = 0; i < kPartCount; ++i) {
+    for (int k = 0; k < 2 * kPartCount; ++k) {
+      const int i = k / 2, axis = k % 2;
       const Part p = static_cast<Part>(i);
       if (index(mirror_of(p)) < i) continue;  // the left part decides for both
-      const double current = out.width_scale[i];
+      const int twin = 2 * index(mirror_of(p)) + axis;
+      const double current = scales[k];
       double chosen = current;
       for (const double step : {0.8, 0.9, 1.1, 1.25}) {
-        const double trial = std::clamp(current * step, lowest, highest);
-        std::array<double, kPartCount> scales = out.width_scale;
-        scales[i] = scales[index(mirror_of(p))] = trial;
-        const double iou = mean_iou(with_scales(shape, scales), samples, camera);
+        Scales trial = scales;
+        trial[k] = trial[twin] = std::clamp(current * step, lowest, highest);
+        const double iou = mean_iou(with_scales(shape, trial), samples, camera);
         if (iou > best + 1e-4) {
           best = iou;
-          chosen = trial;
+          chosen = trial[k];
         }
       }
-      out.width_scale[i] = out.width_scale[index(mirror_of(p))] = chosen;
+      scales[k] = scales[twin] = chosen;
     }
   }
-  out.shape = with_scales(shape, out.width_scale);
+  for (int i = 0; i < kPartCount; ++i) out.width_scale[i] = std::sqrt(scales[2 * i] * scales[2 * i + 1]);
+  out.shape = with_scales(shape, scales);
   out.iou_after = best;
   return out;
 }
-
 }  // namespace kagemusha

@@ -141,8 +141,18 @@ inline int joint_parameter_offset(Part p) { return 6 + 3 * (index(p) - 1); }
 // d(point)/d(pose vector) for a point fixed to part p (given in the reference
 // frame for the current pose): 3 x kPoseParameterCount, analytic. Only the
 // columns of p's ancestors (and the root) are non-zero.
+// With `local_root` the root-rotation columns are for a turn in the torso's
+// own frame (see apply_pose_step) instead of the rotation vector's components.
 Eigen::Matrix<double, 3, Eigen::Dynamic> point_jacobian(const BodyPose& pose, const Kinematics& kin,
-                                                        Part p, const Eigen::Vector3d& point);
+                                                        Part p, const Eigen::Vector3d& point, bool local_root = false);
+
+// One optimiser step on the pose vector. The root's rotation is turned in the
+// torso's own frame, R <- R exp(delta[3..5]): a rotation vector near pi (a
+// person facing a camera whose y axis points down is about pi from it) has a
+// singular Jacobian, the local turn has none. Everything else adds.
+BodyPose apply_pose_step(const BodyPose& pose, const Eigen::VectorXd& delta);
+// The step that apply_pose_step would need to go from `from` to `to`.
+Eigen::VectorXd pose_difference(const BodyPose& to, const BodyPose& from);
 
 // The 14 CMU-named joints used by the ground truth and the joints export, in
 // this order: Head Neck LeftArm LeftForeArm LeftHand RightArm RightForeArm

@@ -31,9 +31,15 @@ struct TrackerSettings {
   double intensity_sigma = 6.0;     // brightness noise, grey levels (0..255)
   double huber = 1.5;               // robust threshold, in sigmas
   bool use_silhouette = true;       // the mask term (off: brightness only, it drifts)
-  double silhouette_sigma = 1.5;    // outline-to-mask-edge noise, working pixels
+  // Outline-to-mask-edge noise, working pixels. Loose on purpose: the model is
+  // not the person (clothes, build), and a tight fit of a wrong outline turns
+  // limbs towards or away from the camera, where one view cannot check it.
+  double silhouette_sigma = 6.0;
   double silhouette_weight = 1.0;   // relative weight of the mask term
   bool mask_to_model = true;        // also pull the outline towards mask edges it does not reach
+  bool limb_search = false;         // render-and-compare turns of each limb after the flow (slow)
+  bool reselect_outline = false;    // choose the rim again at every iteration
+  double silhouette_reach = 8.0;    // mask edges this far (working px) from the outline pull at full weight
   // Damping of the change per frame (the prior of a pose that moves a little).
   double sigma_root_position = 0.05;  // metres, across the view
   double sigma_root_depth = 0.01;     // metres, along the view (a single camera hardly sees depth)
@@ -88,6 +94,7 @@ class FlowTracker {
     CameraModel camera;
   };
   std::vector<Level> build_pyramid(const cv::Mat& grey) const;
+  BodyPose search_limbs(const BodyPose& start, const cv::Mat& mask) const;
 
   BodyShape shape_;
   CameraModel work_camera_;
@@ -95,6 +102,7 @@ class FlowTracker {
   BodyPose pose_;
   Eigen::VectorXd velocity_;  // last frame's change of the pose vector
   std::vector<Level> previous_;
+  cv::Mat previous_mask_;     // the last frame's mask, eroded: where flow points may lie
   bool started_ = false;
 };
 
