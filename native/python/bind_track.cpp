@@ -8,6 +8,8 @@
 #include <pybind11/stl.h>
 #include <pybind11/stl/filesystem.h>
 
+#include <optional>
+
 #include "bindings.h"
 #include "conversions.h"
 #include "kagemusha/initialise/initial_pose.h"
@@ -42,6 +44,8 @@ TrackerSettings tracker_settings(const py::dict& d) {
     else if (k == "intensity_sigma") s.intensity_sigma = value.cast<double>();
     else if (k == "huber") s.huber = value.cast<double>();
     else if (k == "sigma_root_position") s.sigma_root_position = value.cast<double>();
+    else if (k == "detection_sigma") s.detection_sigma = value.cast<double>();
+    else if (k == "detection_gate") s.detection_gate = value.cast<double>();
     else if (k == "predict") s.predict = value.cast<double>();
     else if (k == "sigma_root_depth") s.sigma_root_depth = value.cast<double>();
     else if (k == "sigma_root_rotation") s.sigma_root_rotation = value.cast<double>();
@@ -74,12 +78,15 @@ class PyTracker {
     tracker_.set_shape(shape_);
   }
 
-  py::dict track(const ImageArray& image, const py::object& mask) {
+  py::dict track(const ImageArray& image, const py::object& mask, const py::object& detection, double confidence) {
     const cv::Mat img = python::array_to_mat(image), m = optional_mat(mask);
+    std::optional<BodyPose> det;
+    if (!detection.is_none())
+      det = pose_world_to_camera(pose_from_json(python_to_json(detection), "detection"), camera_);
     TrackStep s;
     {
       py::gil_scoped_release release;
-      s = tracker_.track(tracker_.prepare(img, m));
+      s = tracker_.track(tracker_.prepare(img, m), det ? &*det : nullptr, confidence);
     }
     const BodyPose world = pose_camera_to_world(s.pose, camera_);
     py::dict d;
@@ -89,6 +96,7 @@ class PyTracker {
     d["flow_points"] = s.flow_points;
     d["outline_points"] = s.outline_points;
     d["flow_residual"] = s.flow_residual;
+    d["detection_used"] = s.detection_used;
     return d;
   }
 
@@ -109,6 +117,7 @@ void bind_track(py::module_& m) {
            "Start on a frame (BGR or grey, full size) whose pose is known.")
       .def("set_shape", &PyTracker::set_shape, py::arg("shape"), "Go on with another body shape (a take's body_model).")
       .def("track", &PyTracker::track, py::arg("image"), py::arg("mask") = py::none(),
+           py::arg("detection") = py::none(), py::arg("confidence") = 1.0,
            "Follow the body into the next frame: dict with pose, joints, iou, flow_points, outline_points.");
   m.def(
       "fit_pose_to_joints",
@@ -154,7 +163,7 @@ void bind_track(py::module_& m) {
   m.def(
       "track_take",
       [](const std::filesystem::path& take, const std::string& output, double smoothing, bool recovery,
-         double lost_iou, const py::dict& settings, double work_person_size, bool refine_widths,
+         double lost_iou, const py::dict& settings, double work_person_size, bool refine_widths, bool use_detections,
          const python::PythonProgress& progress) {
         TrackingJobOptions o;
         o.take = take;
@@ -165,6 +174,7 @@ void bind_track(py::module_& m) {
         o.tracker = tracker_settings(settings);
         o.work_person_size = work_person_size;
         o.refine_widths = refine_widths;
+        o.use_detections = use_detections;
         const ProgressCallback callback = python::python_progress(progress);
         TrackingJobReport r;
         {
@@ -175,6 +185,6 @@ void bind_track(py::module_& m) {
       },
       py::arg("take"), py::arg("output") = "", py::arg("smoothing") = 1.0,
       py::arg("recovery") = true, py::arg("lost_iou") = 0.5, py::arg("settings") = py::dict(),
-      py::arg("work_person_size") = 320.0, py::arg("refine_widths") = true, py::arg("progress") = nullptr,
+      py::arg("work_person_size") = 320.0, py::arg("refine_widths") = true, py::arg("use_detections") = true, py::arg("progress") = nullptr,
       "Track a take from its confident initial poses; rewrites it (or writes output) and returns the summary.");
 }

@@ -39,6 +39,28 @@ class KAGEMUSHA_PT_build_info(_KagemushaSidebar, bpy.types.Panel):
         column.label(text=f"file: {status.location}")
 
 
+class KAGEMUSHA_PT_capture(_KagemushaSidebar, bpy.types.Panel):
+    bl_idname = "KAGEMUSHA_PT_capture"
+    bl_label = "Capture"
+    bl_parent_id = KAGEMUSHA_PT_main.bl_idname
+
+    @classmethod
+    def poll(cls, context):
+        status = native_loader.current_status()
+        return status is not None and status.ok
+
+    def draw(self, context):
+        settings = context.scene.kagemusha
+        layout = self.layout
+        layout.prop(settings, "video_path")
+        layout.prop(settings, "calibration_path")
+        row = layout.row(align=True)
+        row.prop(settings, "camera_name")
+        row.prop(settings, "frames")
+        layout.prop(settings, "take_dir")
+        layout.operator("kagemusha.capture", icon="RENDER_ANIMATION")
+
+
 class KAGEMUSHA_PT_initial_pose(_KagemushaSidebar, bpy.types.Panel):
     bl_idname = "KAGEMUSHA_PT_initial_pose"
     bl_label = "Initial Pose"
@@ -58,4 +80,4 @@ class KAGEMUSHA_PT_initial_pose(_KagemushaSidebar, bpy.types.Panel):
         layout.label(text="Pose the body model over the video, then use it.", icon="INFO")
 
 
-CLASSES = (KAGEMUSHA_PT_main, KAGEMUSHA_PT_build_info, KAGEMUSHA_PT_initial_pose)
+CLASSES = (KAGEMUSHA_PT_main, KAGEMUSHA_PT_build_info, KAGEMUSHA_PT_capture, KAGEMUSHA_PT_initial_pose)

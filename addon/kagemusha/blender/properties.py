@@ -13,6 +13,13 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
         description="Folder of a kagemusha take (take.json and its images)",
         subtype="DIR_PATH",
     )
+    video_path: bpy.props.StringProperty(
+        name="Video", description="Video file to capture (any FFmpeg codec)", subtype="FILE_PATH")
+    calibration_path: bpy.props.StringProperty(
+        name="Calibration", description="Optional calibration JSON ({cameras: [...]}); poses then come in its world",
+        subtype="FILE_PATH")
+    camera_name: bpy.props.StringProperty(name="Camera", description="Camera name in the calibration file")
+    frames: bpy.props.StringProperty(name="Frames", description="Source frames A:B (end excluded); empty: all")
 
 
 CLASSES = (KagemushaSceneSettings,)

@@ -38,13 +38,21 @@ bool usable_initial_pose(const TakeFrame& f) {
   return initial_record(f) && (has_flag(f.quality, "init_confident") || has_flag(f.quality, "init_manual"));
 }
 
-// Hand-set frames first (the user knows best), else the first confident one.
+// Hand-set frames first (the user knows best), else the most confident one.
 int choose_anchor(const std::vector<TakeFrame>& frames) {
   for (size_t i = 0; i < frames.size(); ++i)
     if (has_flag(frames[i].quality, "init_manual") && initial_record(frames[i])) return static_cast<int>(i);
-  for (size_t i = 0; i < frames.size(); ++i)
-    if (usable_initial_pose(frames[i])) return static_cast<int>(i);
-  return -1;
+  int best = -1;
+  double best_confidence = -1.0;
+  for (size_t i = 0; i < frames.size(); ++i) {
+    if (!usable_initial_pose(frames[i])) continue;
+    const double c = initial_record(frames[i])->value("confidence", 0.0);
+    if (c > best_confidence) {
+      best_confidence = c;
+      best = static_cast<int>(i);
+    }
+  }
+  return best;
 }
 
 double long_side_of_mask(const cv::Mat& mask) {
@@ -77,6 +85,8 @@ class DirectionalPass {
                   std::vector<FrameResult>& results, int& segments)
       : tracker_(tracker), o_(o), take_(take), camera_(camera), results_(results), segments_(segments) {}
 
+  int detections_used = 0;
+
   void start(size_t i, const TrackerFrame& frame, const BodyPose& camera_pose) {
     tracker_.reset(frame, camera_pose);
     segment_ = segments_++;
@@ -85,6 +95,7 @@ class DirectionalPass {
     r.iou = tracker_.silhouette_iou(camera_pose, frame);
     r.segment = segment_;
     bad_ = 0;
+    disagreeing_ = 0;
     lost_ = false;
     started_ = true;
   }
@@ -100,12 +111,27 @@ class DirectionalPass {
       return;
     }
     if (lost_ && try_restart(i, frame)) return;
-    const TrackStep s = tracker_.track(frame);
+    // The frame's own initial pose, if any, keeps the track from drifting.
+    std::optional<BodyPose> detection;
+    double confidence = 0.0;
+    if (o_.use_detections) {
+      if (const nlohmann::json* record = initial_record(take_.frames[i])) {
+        detection = pose_world_to_camera(pose_from_json(*record, "initial pose"), camera_);
+        confidence = record->value("confidence", 0.0);
+      }
+    }
+    const TrackStep s = tracker_.track(frame, detection ? &*detection : nullptr, confidence);
+    if (s.detection_used) ++detections_used;
     r.pose = s.pose;
     r.iou = s.iou;
     r.segment = segment_;
     bad_ = s.iou < o_.lost_iou ? bad_ + 1 : 0;
-    if (bad_ >= o_.lost_after) lost_ = true;
+    // Confident initial poses that keep disagreeing with the track (beyond
+    // the gate) mean the track has gone wrong in what the silhouette cannot
+    // show - a limb or the facing turned over - as surely as a bad overlap.
+    const bool confident = has_flag(take_.frames[i].quality, "init_confident");
+    disagreeing_ = confident && detection && !s.detection_used ? disagreeing_ + 1 : (confident ? 0 : disagreeing_);
+    if (bad_ >= o_.lost_after || disagreeing_ >= o_.lost_after) lost_ = true;
     r.lost = lost_;
     if (lost_) try_restart(i, frame);
   }
@@ -127,6 +153,7 @@ class DirectionalPass {
   int& segments_;
   int segment_ = -1;
   int bad_ = 0;
+  int disagreeing_ = 0;  // confident initial poses in a row the gate turned away
   bool lost_ = false;
   bool started_ = false;
 };
@@ -171,6 +198,7 @@ nlohmann::json TrackingJobReport::to_json() const {
           {"seconds_track", seconds_track},
           {"frames_per_second", frames_per_second},
           {"work_scale", work_scale},
+          {"detections_used", detections_used},
           {"width_iou_before", width_iou_before},
           {"width_iou_after", width_iou_after}};
 }
@@ -258,6 +286,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
     }
   }
   rep.seconds_track += seconds_since(tb);
+  rep.detections_used = forward.detections_used + backward.detections_used;
 
   smooth_segments(results, o.smoothing, segments);
   std::vector<double> ious;
@@ -305,6 +334,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
                     {"lost_after", o.lost_after},
                     {"silhouette_term", o.tracker.use_silhouette},
                     {"refine_widths", o.refine_widths},
+                    {"use_detections", o.use_detections},
                     {"pyramid_levels", o.tracker.pyramid_levels},
                     {"iterations_per_level", o.tracker.iterations_per_level}};
   rep.seconds = seconds_since(t0);

@@ -8,6 +8,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "kagemusha/initialise/initial_pose.h"
+#include "kagemusha/model/joint_fit.h"
 #include "kagemusha/model/rasterizer.h"
 #include "kagemusha/util/errors.h"
 
@@ -124,6 +125,11 @@ SparseRow make_row(const ChainBlocks& blocks, Part p, const Eigen::Vector3d& X, 
 struct NormalEquations {
   Eigen::MatrixXd H = Eigen::MatrixXd::Zero(kParams, kParams);
   Eigen::VectorXd g = Eigen::VectorXd::Zero(kParams);
+  void add_dense(const std::array<double, kParams>& row, double residual, double weight) {
+    const Eigen::Map<const Eigen::Matrix<double, kParams, 1>> v(row.data());
+    H.noalias() += weight * v * v.transpose();
+    g += weight * residual * v;
+  }
   void add(const SparseRow& row, double residual, double weight) {
     for (int a = 0; a < row.count; ++a) {
       const double wa = weight * row.value[a];
@@ -184,6 +190,16 @@ double median_of(std::vector<double> v) {
   if (v.empty()) return 0.0;
   std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2), v.end());
   return v[v.size() / 2];
+}
+
+// Indices into cmu_joints() of the hips (LeftUpLeg, RightUpLeg).
+constexpr size_t kLeftHip = 8, kRightHip = 11;
+
+std::vector<Eigen::Vector3d> hip_relative_joints(const BodyShape& shape, const BodyPose& pose) {
+  std::vector<Eigen::Vector3d> joints = cmu_joints(shape, forward_kinematics(shape, pose));
+  const Eigen::Vector3d hips = 0.5 * (joints[kLeftHip] + joints[kRightHip]);
+  for (Eigen::Vector3d& j : joints) j -= hips;
+  return joints;
 }
 
 cv::Mat eroded_mask(const cv::Mat& mask) {
@@ -269,7 +285,7 @@ double FlowTracker::silhouette_iou(const BodyPose& pose, const TrackerFrame& fra
   return mask_iou(img.mask(), frame.mask);
 }
 
-TrackStep FlowTracker::track(const TrackerFrame& frame) {
+TrackStep FlowTracker::track(const TrackerFrame& frame, const BodyPose* detection, double detection_confidence) {
   if (!started_) throw InputError("tracking: reset() the tracker on a first frame before track()");
   if (frame.grey.size() != cv::Size(work_camera_.width, work_camera_.height))
     throw InputError("tracking: frame not prepared for this tracker (use FlowTracker::prepare)");
@@ -332,6 +348,19 @@ TrackStep FlowTracker::track(const TrackerFrame& frame) {
   std::vector<double> residuals;
   int outline_rows = 0;
 
+  // The detection's joints relative to its hips, if it agrees with the
+  // tracked pose well enough to be the same configuration.
+  std::vector<Eigen::Vector3d> detected;
+  if (detection) {
+    detected = hip_relative_joints(shape_, *detection);
+    const std::vector<Eigen::Vector3d> tracked = hip_relative_joints(shape_, start_pose);
+    double mean = 0.0;
+    for (size_t j = 0; j < detected.size(); ++j) mean += (detected[j] - tracked[j]).norm() / detected.size();
+    if (mean > cfg.detection_gate) detected.clear();
+  }
+  step.detection_used = !detected.empty();
+  const double detection_weight = std::clamp(detection_confidence, 0.2, 1.0);
+
   // The outline: surface points on the rim of the model's silhouette at the
   // pose being refined (the rim slides over the surface as the body turns,
   // so it is chosen again at every iteration), not hidden by a nearer part.
@@ -383,6 +412,31 @@ TrackStep FlowTracker::track(const TrackerFrame& frame) {
       const Eigen::RowVector2d grad(bilinear(level.grad_x, x.x(), x.y()), bilinear(level.grad_y, x.x(), x.y()));
       add(fp.part, X, (grad * Jp).transpose(), r, cfg.intensity_sigma, cfg.huber, 1.0);
       if (ne) residuals.push_back(std::abs(r));
+    }
+    if (!detected.empty()) {
+      // 14 joints minus the hips' midpoint, each axis one row.
+      const std::vector<Eigen::Vector3d> joints = cmu_joints(shape_, kin);
+      const Eigen::Vector3d hips = 0.5 * (joints[kLeftHip] + joints[kRightHip]);
+      for (size_t j = 0; j < joints.size(); ++j) {
+        const Eigen::Vector3d r = (joints[j] - hips) - detected[j];
+        for (int axis = 0; axis < 3; ++axis) {
+          const Eigen::Vector3d e = Eigen::Vector3d::Unit(axis);
+          const double u = std::abs(r[axis] / cfg.detection_sigma);
+          cost += detection_weight * (u <= cfg.huber ? 0.5 * u * u : cfg.huber * u - 0.5 * cfg.huber * cfg.huber);
+          if (!ne) continue;
+          // d(joint - hips): the joint's row minus the mean of the hips' rows.
+          const Part carrier = part_carrying_cmu_joint(static_cast<int>(j));
+          const SparseRow row = make_row(blocks, carrier, joints[j], e);
+          const SparseRow left = make_row(blocks, Part::kTorso, joints[kLeftHip], e);
+          const SparseRow right = make_row(blocks, Part::kTorso, joints[kRightHip], e);
+          std::array<double, kParams> dense{};
+          for (int k = 0; k < row.count; ++k) dense[static_cast<size_t>(row.column[k])] += row.value[k];
+          for (int k = 0; k < left.count; ++k) dense[static_cast<size_t>(left.column[k])] -= 0.5 * left.value[k];
+          for (int k = 0; k < right.count; ++k) dense[static_cast<size_t>(right.column[k])] -= 0.5 * right.value[k];
+          ne->add_dense(dense, r[axis],
+                        detection_weight / (cfg.detection_sigma * cfg.detection_sigma) * huber_weight(u, cfg.huber));
+        }
+      }
     }
     if (!silhouette) return cost;
     // Model outline -> the mask's edge (the signed distance should be 0).

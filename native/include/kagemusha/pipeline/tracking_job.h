@@ -24,6 +24,7 @@ struct TrackingJobOptions {
   bool recovery = true;                // re-initialise from confident initial poses when lost
   double lost_iou = 0.5;               // silhouette agreement below which a frame counts as bad
   int lost_after = 2;                  // consecutive bad frames before the track counts as lost
+  bool use_detections = true;          // each frame's initial pose softly pulls the track (against drift)
   bool refine_widths = true;           // fit the parts' widths to the masks of well-tracked frames
 };
 
@@ -38,6 +39,7 @@ struct TrackingJobReport {
   double seconds_track = 0.0;          // the tracker itself
   double frames_per_second = 0.0;      // tracked frames over the whole stage
   double work_scale = 1.0;
+  int detections_used = 0;             // frames whose initial pose passed the gate and pulled the track
   double width_iou_before = 0.0, width_iou_after = 0.0;  // silhouette agreement the width fit gained
   nlohmann::json to_json() const;
 };

@@ -46,6 +46,10 @@ struct TrackerSettings {
   double sigma_root_rotation = 0.12;  // radians
   double sigma_joint = 0.10;          // radians
   double sigma_extremity = 0.10;      // hands and feet are small and seldom seen well
+  // Per-frame detections (see track()): joint noise, metres, and the gate on
+  // their mean distance from the tracked pose.
+  double detection_sigma = 0.02;
+  double detection_gate = 0.40;
   // Share of the last frame's change carried into the next frame's start.
   double predict = 0.0;
 };
@@ -59,6 +63,7 @@ struct TrackerFrame {
 struct TrackStep {
   BodyPose pose;            // camera frame
   double iou = 0.0;         // model silhouette vs the mask (0 without a mask)
+  bool detection_used = false;  // the frame's own initial pose passed the gate
   int flow_points = 0;      // brightness rows used at the finest level
   int outline_points = 0;   // silhouette rows used at the finest level
   double flow_residual = 0.0;  // median absolute brightness residual, grey levels
@@ -79,7 +84,12 @@ class FlowTracker {
   void reset(const TrackerFrame& frame, const BodyPose& pose);
 
   // Follow the body into the next frame; the tracker then stands on it.
-  TrackStep track(const TrackerFrame& frame);
+  // `detection`: this frame's own initial pose (silhouette database + EKF,
+  // camera frame) with its confidence, if there is one. Its joints, relative
+  // to the hips, pull the estimate softly: frame-to-frame tracking drifts in
+  // what one view cannot see, a per-frame estimate does not drift. A detection
+  // far from the tracked pose (a front/back flip) is ignored (gated).
+  TrackStep track(const TrackerFrame& frame, const BodyPose* detection = nullptr, double detection_confidence = 1.0);
 
   const BodyPose& pose() const { return pose_; }
   const CameraModel& work_camera() const { return work_camera_; }

@@ -1,0 +1,38 @@
+"""The Capture operator inside a real Blender (run by tests/test_tracking.py).
+
+    blender -b --factory-startup --python-exit-code 1 --python tests/blender/capture_operator.py -- VIDEO TAKE A:B
+
+Enables the add-on from the source checkout, fills the Capture panel's
+settings, runs Kagemusha > Capture Video (in background mode it runs to the
+end before returning), and checks the take and the operator's report. Prints
+"CAPTURE OK" at the end. A missing video must be reported, not raised.
+"""
+import os
+import sys
+
+import addon_utils
+import bpy
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+argv = sys.argv[sys.argv.index("--") + 1:]
+video, take, frames = argv
+sys.path.insert(0, os.path.join(REPO, "addon"))
+addon_utils.enable("kagemusha", default_set=True, handle_error=None)
+
+settings = bpy.context.scene.kagemusha
+settings.video_path = os.path.join(os.path.dirname(video), "no_such_video.mp4")
+settings.take_dir = take
+try:
+    outcome = bpy.ops.kagemusha.capture()
+except RuntimeError as exc:  # bpy.ops raises the operator's ERROR report
+    outcome = str(exc)
+assert "no_such_video.mp4" in str(outcome) and "not found" in str(outcome), outcome
+assert not os.path.exists(take)
+
+settings.video_path = video
+settings.frames = frames
+result = bpy.ops.kagemusha.capture()
+assert result == {"FINISHED"}, result
+assert os.path.isfile(os.path.join(take, "take.json")), "no take written"
+assert bpy.path.abspath(settings.take_dir).rstrip("/") == take
+print("CAPTURE OK")

@@ -1,0 +1,167 @@
+"""Motion tracking through the whole pipeline on Blender ground truth.
+
+A 60 fps walk (1 s, 480x270) rendered by bench/groundtruth goes through
+`./kagemusha capture` (with the render's own masks), and the exported joints
+are compared with the truth. Also: the errors a user meets, the background
+job the Blender operator uses, and the operator itself inside Blender.
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(REPO, "addon"))
+from kagemusha.core import evaluation, export, jobs  # noqa: E402
+
+CACHE = os.path.join(REPO, "build", "test_cache")
+SHARED = os.environ.get("KAGEMUSHA_SHARED_DATA") or os.path.join(REPO, "..", "shared", "data")
+CLIP = os.path.join(CACHE, "track_walk_60fps")
+GT_ARGS = ["--bvh", os.path.join(SHARED, "mocap", "cmu_02_01_walk.bvh"), "--seed", "21", "--frames", "40:160",
+           "--fps", "60", "--size", "480x270", "--cameras", "1", "-o", CLIP]
+KAGEMUSHA = [sys.executable, os.path.join(REPO, "kagemusha")]
+
+
+def run(*args, timeout=600):
+    return subprocess.run(KAGEMUSHA + list(args), capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def clip(native, shared_data, blender_binary):
+    result = subprocess.run([sys.executable, os.path.join(REPO, "bench", "groundtruth")] + GT_ARGS,
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return CLIP
+
+
+@pytest.fixture(scope="module")
+def captured(native, clip, tmp_path_factory):
+    take = str(tmp_path_factory.mktemp("capture") / "take")
+    result = run("capture", os.path.join(clip, "cam1.mp4"), "-o", take, "-q",
+                 "--mattes", os.path.join(clip, "masks", "cam1"),
+                 "--calib", os.path.join(clip, "calibration.json"), "--camera", "cam1")
+    assert result.returncode == 0, result.stderr[-3000:]
+    return take, json.loads(result.stdout)
+
+
+def mpjpe_per_frame(native, manifest, clip_dir):
+    truth = json.load(open(os.path.join(clip_dir, "joints3d.json")))
+    doc = export.joints_document(native, manifest)
+    errors = []
+    for index, joints in zip(doc["frame_indices"], doc["frames"]):
+        if joints is not None:
+            t = evaluation.select_joints(truth["frames"][index], truth["joints"], doc["joints"])
+            errors.append(evaluation.aligned_joint_errors(np.array(joints), t).mean() * 1000)
+    return np.array(errors)
+
+
+def test_capture_tracks_every_frame_and_reports_it(native, captured, clip):
+    take, summary = captured
+    manifest = native.read_take(take)
+    assert native.validate_take(take) == []
+    assert [s["name"] for s in manifest["stages"]] == ["silhouettes", "initial_pose", "tracking"]
+    posed = [f for f in manifest["frames"] if f.get("pose")]
+    assert len(posed) == len(manifest["frames"]) == 60
+    assert all(f["pose"]["source"] == "flow" and 0.0 <= f["pose"]["confidence"] <= 1.0 for f in posed)
+    assert all("initial" in f["pose"] for f in posed)  # the initial pose is kept beside the tracked one
+    tracking = summary["tracking"]
+    assert tracking["tracked_frames"] == 60 and tracking["anchor_frame"] is not None
+    assert set(summary["stage_seconds"]) == {"silhouettes", "initial_pose", "tracking"}
+    assert manifest["body_model"]["widths_source"] == "tracking"
+
+
+def test_tracked_joints_follow_the_ground_truth(native, captured, clip):
+    take, _ = captured
+    tracked = mpjpe_per_frame(native, native.read_take(take), clip)
+    # Measured here: median about 80-100 mm on this walk (bench/track has the full figures).
+    assert np.median(tracked) < 160, np.median(tracked)
+    assert np.percentile(tracked, 90) < 300
+
+
+def test_export_writes_the_ground_truth_layout(native, captured, tmp_path):
+    take, _ = captured
+    out = tmp_path / "joints.json"
+    result = run("export", take, "--joints", str(out))
+    assert result.returncode == 0, result.stderr
+    doc = json.loads(out.read_text())
+    assert doc["joints"] == list(native.cmu_joint_names()) and len(doc["joints"]) == 14
+    assert doc["frame"] == "calibration_world" and doc["units"] == "m"
+    assert len(doc["frames"]) == 60 and all(len(f) == 14 for f in doc["frames"])
+    # In the calibration's world the feet are near the floor (z = 0), the head above them.
+    frames = np.array(doc["frames"])
+    head, feet = frames[:, 0, 2], frames[:, [10, 13], 2].min(axis=1)
+    assert np.all(head - feet > 1.0) and np.median(np.abs(feet)) < 0.3
+
+
+def test_tracking_without_recovery_or_silhouette_still_runs(native, captured, tmp_path):
+    take, _ = captured
+    report = native.track_take(take, output=str(tmp_path / "plain"), recovery=False,
+                               settings={"use_silhouette": False})
+    assert report["frames"] == 60 and report["reinitialised_frames"] == []
+
+
+def test_capture_errors_are_clear_and_leave_nothing(native, tmp_path):
+    out = tmp_path / "take"
+    result = run("capture", str(tmp_path / "missing.mp4"), "-o", str(out), "-q")
+    assert result.returncode == 2
+    assert "missing.mp4" in result.stderr
+    assert not out.exists() and os.listdir(tmp_path) == []  # no take, no staging folder
+    bogus = tmp_path / "notavideo.mp4"
+    bogus.write_text("not a video")
+    result = run("capture", str(bogus), "-o", str(out), "-q")
+    assert result.returncode == 2 and "notavideo.mp4" in result.stderr
+    assert sorted(os.listdir(tmp_path)) == ["notavideo.mp4"]
+
+
+def test_tracking_needs_an_initial_pose(native, clip, tmp_path):
+    take = str(tmp_path / "masks_only")
+    native.extract_silhouettes(os.path.join(clip, "cam1.mp4"), take, mattes=os.path.join(clip, "masks", "cam1"))
+    with pytest.raises(native.Error, match="init"):
+        native.track_take(take)
+    result = run("export", take, "--joints", str(tmp_path / "j.json"))
+    assert result.returncode == 2 and "no posed frames" in result.stderr
+    assert not (tmp_path / "j.json").exists()
+
+
+def test_background_job_leaves_the_main_thread_free(native, captured, tmp_path):
+    take, _ = captured
+    job = jobs.BackgroundJob(lambda progress: native.track_take(take, output=str(tmp_path / "bg"),
+                                                                progress=progress)).start()
+    ticks, fractions = 0, []
+    while not job.done:
+        ticks += 1
+        fractions.append(job.progress[0])
+        time.sleep(0.005)
+    assert job.error is None, job.error
+    assert job.result["frames"] == 60
+    assert ticks > 10  # the main thread kept running while the job worked
+    assert fractions == sorted(fractions) and fractions[-1] > 0.5
+
+
+def test_background_job_cancels_without_writing(native, captured, tmp_path):
+    take, _ = captured
+    job = jobs.BackgroundJob(lambda progress: native.track_take(take, output=str(tmp_path / "cancelled"),
+                                                                progress=progress))
+    job.cancel()
+    job.start().wait(120)
+    assert isinstance(job.error, native.Error) and "cancel" in str(job.error)
+    assert not (tmp_path / "cancelled").exists()
+
+
+def test_capture_operator_in_blender(native, clip, blender_binary, tmp_path):
+    take = str(tmp_path / "from_blender")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["BLENDER_USER_SCRIPTS"] = str(tmp_path / "scripts")
+    env["BLENDER_USER_CONFIG"] = str(tmp_path / "config")
+    script = os.path.join(REPO, "tests", "blender", "capture_operator.py")
+    result = subprocess.run([blender_binary, "-b", "--factory-startup", "--python-exit-code", "1", "--python", script,
+                             "--", os.path.join(clip, "cam1.mp4"), take, "0:30"],
+                            capture_output=True, text=True, env=env, timeout=600)
+    assert result.returncode == 0 and "CAPTURE OK" in result.stdout, (result.stdout + result.stderr)[-4000:]
+    manifest = native.read_take(take)
+    assert len(manifest["frames"]) == 30 and manifest["stages"][-1]["name"] == "tracking"
