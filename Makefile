@@ -40,15 +40,15 @@ addon: build
 demo: build
 ifeq ($(VIDEO),)
 	bench/groundtruth --actor procedural --frames 0:48 --fps 24 --size 640x360 --cameras 1 -o $(DEMO_DIR)/input
-	./kagemusha silhouettes $(DEMO_DIR)/input/cam1.mp4 -o $(DEMO_DIR)/take \
+	./kagemusha capture $(DEMO_DIR)/input/cam1.mp4 -o $(DEMO_DIR)/take \
 	  --calib $(DEMO_DIR)/input/calibration.json --camera cam1
 else
-	./kagemusha silhouettes "$(VIDEO)" -o $(DEMO_DIR)/take
+	./kagemusha capture "$(VIDEO)" -o $(DEMO_DIR)/take
 endif
-	./kagemusha init $(DEMO_DIR)/take
 	./kagemusha info $(DEMO_DIR)/take
-	$(PYTHON) bench/init_overlays $(DEMO_DIR)/take -o $(DEMO_DIR)/initial_pose.png
-	@echo "demo: contact sheet at $(DEMO_DIR)/take/contact_sheet.png, initial poses at $(DEMO_DIR)/initial_pose.png"
+	./kagemusha export $(DEMO_DIR)/take --joints $(DEMO_DIR)/joints3d.json
+	$(PYTHON) bench/init_overlays $(DEMO_DIR)/take -o $(DEMO_DIR)/poses.png
+	@echo "demo: contact sheet at $(DEMO_DIR)/take/contact_sheet.png, tracked poses at $(DEMO_DIR)/poses.png, joints at $(DEMO_DIR)/joints3d.json"
 
 clean:
 	rm -rf $(BUILD)

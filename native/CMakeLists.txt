@@ -29,6 +29,7 @@ add_library(kagemusha_core STATIC
   src/pipeline/silhouette_job.cpp
   src/pipeline/initial_pose_job.cpp
   src/pipeline/take_update.cpp
+  src/pipeline/floor.cpp
   src/pipeline/tracking_job.cpp
   src/track/flow_tracker.cpp
   src/track/shape_refinement.cpp

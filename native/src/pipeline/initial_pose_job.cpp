@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdlib>
 
+#include "kagemusha/pipeline/floor.h"
 #include "kagemusha/pipeline/take_update.h"
 #include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/take_io.h"
@@ -19,19 +20,6 @@ double median(std::vector<double> v) {
   if (v.empty()) return 0.0;
   std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2), v.end());
   return v[v.size() / 2];
-}
-
-// Height from the floor: a calibrated world has its floor at z = 0. Scaling
-// the whole placed body about the camera centre keeps its image; the scale
-// that puts the lowest point of the body on the floor gives its true size.
-std::optional<double> floor_scale(const BodyShape& shape, const BodyPose& camera_pose, const CameraModel& camera) {
-  const Kinematics kin = forward_kinematics(shape, pose_camera_to_world(camera_pose, camera));
-  double lowest = std::numeric_limits<double>::infinity();
-  for (const Part p : {Part::kLeftFoot, Part::kRightFoot, Part::kLeftShin, Part::kRightShin})
-    lowest = std::min({lowest, kin.parts[index(p)].joint.z(), kin.parts[index(p)].end.z()});
-  const double camera_height = camera.centre_world().z();
-  if (!(camera_height > 0.2) || !(lowest < camera_height - 0.2)) return std::nullopt;
-  return camera_height / (camera_height - lowest);
 }
 
 nlohmann::json pose_record(const InitialPose& r, const BodyPose& world_pose, double confidence) {

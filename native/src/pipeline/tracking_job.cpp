@@ -38,14 +38,15 @@ bool usable_initial_pose(const TakeFrame& f) {
   return initial_record(f) && (has_flag(f.quality, "init_confident") || has_flag(f.quality, "init_manual"));
 }
 
-// Hand-set frames first (the user knows best), else the most confident one.
-int choose_anchor(const std::vector<TakeFrame>& frames) {
+// Hand-set frames first (the user knows best), else the most confident one;
+// `any_pose`: also frames not marked confident (the best of a poor lot).
+int choose_anchor(const std::vector<TakeFrame>& frames, bool any_pose) {
   for (size_t i = 0; i < frames.size(); ++i)
     if (has_flag(frames[i].quality, "init_manual") && initial_record(frames[i])) return static_cast<int>(i);
   int best = -1;
   double best_confidence = -1.0;
   for (size_t i = 0; i < frames.size(); ++i) {
-    if (!usable_initial_pose(frames[i])) continue;
+    if (!(any_pose ? initial_record(frames[i]) != nullptr : usable_initial_pose(frames[i]))) continue;
     const double c = initial_record(frames[i])->value("confidence", 0.0);
     if (c > best_confidence) {
       best_confidence = c;
@@ -82,8 +83,8 @@ struct FrameResult {
 class DirectionalPass {
  public:
   DirectionalPass(FlowTracker& tracker, const TrackingJobOptions& o, const Take& take, const CameraModel& camera,
-                  std::vector<FrameResult>& results, int& segments)
-      : tracker_(tracker), o_(o), take_(take), camera_(camera), results_(results), segments_(segments) {}
+                  const BodyShape& shape, std::vector<FrameResult>& results, int& segments)
+      : tracker_(tracker), o_(o), take_(take), camera_(camera), shape_(shape), results_(results), segments_(segments) {}
 
   int detections_used = 0;
 
@@ -96,6 +97,7 @@ class DirectionalPass {
     r.segment = segment_;
     bad_ = 0;
     disagreeing_ = 0;
+    steady_ = 0;
     lost_ = false;
     started_ = true;
   }
@@ -131,7 +133,21 @@ class DirectionalPass {
     // show - a limb or the facing turned over - as surely as a bad overlap.
     const bool confident = has_flag(take_.frames[i].quality, "init_confident");
     disagreeing_ = confident && detection && !s.detection_used ? disagreeing_ + 1 : (confident ? 0 : disagreeing_);
+    // Initial poses that agree with one another frame after frame, but not
+    // with the track, outvote it even when none is confident on its own.
+    if (detection && !s.detection_used) {
+      steady_ = previous_detection_ && articulation_distance(shape_, *detection, *previous_detection_) < kSteady
+                    ? steady_ + 1 : 1;
+    } else {
+      steady_ = 0;
+    }
+    previous_detection_ = detection;
     if (bad_ >= o_.lost_after || disagreeing_ >= o_.lost_after) lost_ = true;
+    if (o_.recovery && steady_ >= kOutvote && detection) {
+      start(i, frame, *detection);
+      results_[i].reinitialised = true;
+      return;
+    }
     r.lost = lost_;
     if (lost_) try_restart(i, frame);
   }
@@ -149,11 +165,16 @@ class DirectionalPass {
   const TrackingJobOptions& o_;
   const Take& take_;
   const CameraModel& camera_;
+  const BodyShape& shape_;
   std::vector<FrameResult>& results_;
   int& segments_;
   int segment_ = -1;
   int bad_ = 0;
   int disagreeing_ = 0;  // confident initial poses in a row the gate turned away
+  int steady_ = 0;       // rejected initial poses in a row that agree with each other
+  std::optional<BodyPose> previous_detection_;
+  static constexpr double kSteady = 0.12;  // metres between consecutive frames' articulations
+  static constexpr int kOutvote = 8;       // frames of steady disagreement before a restart
   bool lost_ = false;
   bool started_ = false;
 };
@@ -208,10 +229,20 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
   Take take = read_take(o.take);
   if (take.frames.empty()) throw InputError(o.take.string() + ": the take has no frames");
   if (o.smoothing < 0) throw InputError("smoothing must be 0 (off) or a positive number of frames");
-  const int anchor = choose_anchor(take.frames);
-  if (anchor < 0)
-    throw InputError(o.take.string() + ": no frame has a confident initial pose; run ./kagemusha init first, or pose "
-                     "a frame by hand in Blender (Kagemusha > Initial Pose)");
+  // A re-run replaces what an earlier run of this stage said.
+  take.warnings.erase(std::remove_if(take.warnings.begin(), take.warnings.end(),
+                                     [](const std::string& w) { return w.rfind("tracking:", 0) == 0; }),
+                      take.warnings.end());
+  int anchor = choose_anchor(take.frames, false);
+  if (anchor < 0) {
+    anchor = choose_anchor(take.frames, true);
+    if (anchor < 0)
+      throw InputError(o.take.string() + ": no frame has an initial pose; run ./kagemusha init first, or pose a "
+                       "frame by hand in Blender (Kagemusha > Initial Pose)");
+    take.warnings.push_back("tracking: no frame had a confident initial pose; started from the best one (frame " +
+                            std::to_string(take.frames[static_cast<size_t>(anchor)].index) +
+                            "); check it, or pose a frame by hand in Blender (Kagemusha > Initial Pose) and track again");
+  }
   const CameraModel& camera = take.camera;
   const BodyShape shape = take.body_model ? shape_from_json(*take.body_model, "body_model") : BodyShape::standard_adult();
   const TakeFrame& anchor_frame = take.frames[static_cast<size_t>(anchor)];
@@ -233,7 +264,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
   video.seek(take.frames.front().index);
   std::vector<TrackerFrame> before;
   TrackerFrame anchor_prepared;
-  DirectionalPass forward(tracker, o, take, camera, results, segments);
+  DirectionalPass forward(tracker, o, take, camera, shape, results, segments);
   // Part widths: once enough well-tracked frames have been seen, fit the
   // model's cross-sections to their masks and go on with the refined shape.
   BodyShape tracked_shape = shape;
@@ -274,7 +305,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
     rep.seconds_track += seconds_since(tt);
   }
   const auto tb = Clock::now();
-  DirectionalPass backward(tracker, o, take, camera, results, segments);
+  DirectionalPass backward(tracker, o, take, camera, shape, results, segments);
   if (!before.empty()) {
     // The anchor opens both passes; its own result stays the forward one's.
     const FrameResult anchor_result = results[static_cast<size_t>(anchor)];

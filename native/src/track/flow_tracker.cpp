@@ -211,6 +211,13 @@ cv::Mat eroded_mask(const cv::Mat& mask) {
 
 }  // namespace
 
+double articulation_distance(const BodyShape& shape, const BodyPose& a, const BodyPose& b) {
+  const std::vector<Eigen::Vector3d> ja = hip_relative_joints(shape, a), jb = hip_relative_joints(shape, b);
+  double mean = 0.0;
+  for (size_t j = 0; j < ja.size(); ++j) mean += (ja[j] - jb[j]).norm() / ja.size();
+  return mean;
+}
+
 double tracking_work_scale(double person_pixels, double target_pixels) {
   if (!(person_pixels > 0)) return 1.0;
   return std::min(1.0, target_pixels / person_pixels);
@@ -352,11 +359,8 @@ TrackStep FlowTracker::track(const TrackerFrame& frame, const BodyPose* detectio
   // tracked pose well enough to be the same configuration.
   std::vector<Eigen::Vector3d> detected;
   if (detection) {
-    detected = hip_relative_joints(shape_, *detection);
-    const std::vector<Eigen::Vector3d> tracked = hip_relative_joints(shape_, start_pose);
-    double mean = 0.0;
-    for (size_t j = 0; j < detected.size(); ++j) mean += (detected[j] - tracked[j]).norm() / detected.size();
-    if (mean > cfg.detection_gate) detected.clear();
+    if (articulation_distance(shape_, *detection, start_pose) <= cfg.detection_gate)
+      detected = hip_relative_joints(shape_, *detection);
   }
   step.detection_used = !detected.empty();
   const double detection_weight = std::clamp(detection_confidence, 0.2, 1.0);

@@ -116,6 +116,11 @@ class FlowTracker {
   bool started_ = false;
 };
 
+// Mean distance (metres) between the 14 CMU joints of two poses, each taken
+// relative to its own hips: how different two articulations are, whatever
+// their position. The tracker's gate on detections uses it.
+double articulation_distance(const BodyShape& shape, const BodyPose& a, const BodyPose& b);
+
 // The working scale that makes a person of `person_pixels` (the long side of
 // the mask's box at full resolution) about `target_pixels` long, never above 1.
 double tracking_work_scale(double person_pixels, double target_pixels = 320.0);
