@@ -205,6 +205,101 @@ nlohmann::json tracked_record(const TakeFrame& frame, const FrameResult& r, cons
   return pose;
 }
 
+// The anchor, with a warning in the take when it is only the best of a poor
+// lot; the warnings of an earlier run of this stage are replaced.
+int choose_anchor_or_warn(Take& take, const fs::path& take_dir) {
+  take.warnings.erase(std::remove_if(take.warnings.begin(), take.warnings.end(),
+                                     [](const std::string& w) { return w.rfind("tracking:", 0) == 0; }),
+                      take.warnings.end());
+  int anchor = choose_anchor(take.frames, false);
+  if (anchor >= 0) return anchor;
+  anchor = choose_anchor(take.frames, true);
+  if (anchor < 0)
+    throw InputError(take_dir.string() + ": no frame has an initial pose; run ./kagemusha init first, or pose a "
+                     "frame by hand in Blender (Kagemusha > Initial Pose)");
+  take.warnings.push_back("tracking: no frame had a confident initial pose; started from the best one (frame " +
+                          std::to_string(take.frames[static_cast<size_t>(anchor)].index) +
+                          "); check it, or pose a frame by hand in Blender (Kagemusha > Initial Pose) and track again");
+  return anchor;
+}
+
+// Part widths: once enough well-tracked frames have been seen, fit the
+// model's cross-sections to their masks; the tracker goes on with the result.
+class WidthFit {
+ public:
+  WidthFit(const BodyShape& shape, bool enabled) : shape_(shape), done_(!enabled) {}
+  void offer(const FrameResult& r, const TrackerFrame& frame, size_t i, FlowTracker& tracker, TrackingJobReport& rep) {
+    if (done_ || !r.pose || r.iou < 0.55 || i % 3 != 0) return;
+    samples_.push_back({*r.pose, frame.mask});
+    if (samples_.size() < 12) return;
+    const WidthRefinement w = refine_part_widths(shape_, samples_, tracker.work_camera());
+    shape_ = w.shape;
+    tracker.set_shape(shape_);
+    rep.width_iou_before = w.iou_before;
+    rep.width_iou_after = w.iou_after;
+    done_ = true;
+  }
+  const BodyShape& shape() const { return shape_; }
+
+ private:
+  BodyShape shape_;
+  std::vector<ShapeSample> samples_;
+  bool done_;
+};
+
+// Flags, poses and the report's per-frame lists from the passes' results.
+void record_results(Take& take, std::vector<FrameResult>& results, int anchor, const FlowTracker& tracker,
+                    const TrackingJobOptions& o, TrackingJobReport& rep) {
+  std::vector<double> ious;
+  for (size_t i = 0; i < take.frames.size(); ++i) {
+    TakeFrame& f = take.frames[i];
+    FrameResult& r = results[i];
+    for (const char* flag : {kLost, kReinitialised, kAnchor}) remove_flag(f.quality, flag);
+    if (static_cast<int>(i) == anchor) add_flag(f.quality, kAnchor);
+    if (r.lost) {
+      add_flag(f.quality, kLost);
+      rep.lost_frames.push_back(f.index);
+    }
+    if (r.reinitialised) {
+      add_flag(f.quality, kReinitialised);
+      rep.reinitialised_frames.push_back(f.index);
+    }
+    if (!r.pose) continue;
+    if (!f.mask.empty() && o.smoothing > 0) {
+      // The agreement reported is that of the pose stored (after smoothing):
+      // one render per frame at the working size.
+      TrackerFrame masked;
+      masked.mask = tracker.prepare_mask(read_mask_png(o.take / f.mask));
+      r.iou = tracker.silhouette_iou(*r.pose, masked);
+    }
+    f.pose = tracked_record(f, r, pose_camera_to_world(*r.pose, take.camera));
+    ious.push_back(r.iou);
+    ++rep.frames;
+  }
+  rep.iou_mean = ious.empty() ? 0.0 : std::accumulate(ious.begin(), ious.end(), 0.0) / ious.size();
+  rep.iou_median = median_of(ious);
+}
+
+TakeStage tracking_stage(const TrackingJobOptions& o, const TrackingJobReport& rep) {
+  TakeStage stage;
+  stage.name = "tracking";
+  stage.software_version = kVersion;
+  stage.settings = {{"work_person_size", o.work_person_size},
+                    {"smoothing", o.smoothing},
+                    {"recovery", o.recovery},
+                    {"lost_iou", o.lost_iou},
+                    {"lost_after", o.lost_after},
+                    {"silhouette_term", o.tracker.use_silhouette},
+                    {"refine_widths", o.refine_widths},
+                    {"use_detections", o.use_detections},
+                    {"pyramid_levels", o.tracker.pyramid_levels},
+                    {"iterations_per_level", o.tracker.iterations_per_level}};
+  stage.seconds = rep.seconds;
+  stage.finished_utc = utc_now_iso8601();
+  stage.summary = rep.to_json();
+  return stage;
+}
+
 }  // namespace
 
 nlohmann::json TrackingJobReport::to_json() const {
@@ -229,20 +324,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
   Take take = read_take(o.take);
   if (take.frames.empty()) throw InputError(o.take.string() + ": the take has no frames");
   if (o.smoothing < 0) throw InputError("smoothing must be 0 (off) or a positive number of frames");
-  // A re-run replaces what an earlier run of this stage said.
-  take.warnings.erase(std::remove_if(take.warnings.begin(), take.warnings.end(),
-                                     [](const std::string& w) { return w.rfind("tracking:", 0) == 0; }),
-                      take.warnings.end());
-  int anchor = choose_anchor(take.frames, false);
-  if (anchor < 0) {
-    anchor = choose_anchor(take.frames, true);
-    if (anchor < 0)
-      throw InputError(o.take.string() + ": no frame has an initial pose; run ./kagemusha init first, or pose a "
-                       "frame by hand in Blender (Kagemusha > Initial Pose)");
-    take.warnings.push_back("tracking: no frame had a confident initial pose; started from the best one (frame " +
-                            std::to_string(take.frames[static_cast<size_t>(anchor)].index) +
-                            "); check it, or pose a frame by hand in Blender (Kagemusha > Initial Pose) and track again");
-  }
+  const int anchor = choose_anchor_or_warn(take, o.take);
   const CameraModel& camera = take.camera;
   const BodyShape shape = take.body_model ? shape_from_json(*take.body_model, "body_model") : BodyShape::standard_adult();
   const TakeFrame& anchor_frame = take.frames[static_cast<size_t>(anchor)];
@@ -265,22 +347,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
   std::vector<TrackerFrame> before;
   TrackerFrame anchor_prepared;
   DirectionalPass forward(tracker, o, take, camera, shape, results, segments);
-  // Part widths: once enough well-tracked frames have been seen, fit the
-  // model's cross-sections to their masks and go on with the refined shape.
-  BodyShape tracked_shape = shape;
-  std::vector<ShapeSample> width_samples;
-  bool widths_refined = !o.refine_widths;
-  const auto collect_width_sample = [&](const FrameResult& r, const TrackerFrame& frame, size_t i) {
-    if (widths_refined || !r.pose || r.iou < 0.55 || i % 3 != 0) return;
-    width_samples.push_back({*r.pose, frame.mask});
-    if (width_samples.size() < 12) return;
-    const WidthRefinement w = refine_part_widths(tracked_shape, width_samples, tracker.work_camera());
-    tracked_shape = w.shape;
-    tracker.set_shape(tracked_shape);
-    rep.width_iou_before = w.iou_before;
-    rep.width_iou_after = w.iou_after;
-    widths_refined = true;
-  };
+  WidthFit widths(shape, o.refine_widths);
   cv::Mat image;
   for (size_t i = 0; i < take.frames.size(); ++i) {
     const TakeFrame& f = take.frames[i];
@@ -300,7 +367,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
       anchor_prepared = frame;
     } else {
       forward.step(i, frame);
-      collect_width_sample(results[i], frame, i);
+      widths.offer(results[i], frame, i, tracker, rep);
     }
     rep.seconds_track += seconds_since(tt);
   }
@@ -320,60 +387,16 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
   rep.detections_used = forward.detections_used + backward.detections_used;
 
   smooth_segments(results, o.smoothing, segments);
-  std::vector<double> ious;
-  for (size_t i = 0; i < take.frames.size(); ++i) {
-    TakeFrame& f = take.frames[i];
-    FrameResult& r = results[i];
-    for (const char* flag : {kLost, kReinitialised, kAnchor}) remove_flag(f.quality, flag);
-    if (static_cast<int>(i) == anchor) add_flag(f.quality, kAnchor);
-    if (r.lost) {
-      add_flag(f.quality, kLost);
-      rep.lost_frames.push_back(f.index);
-    }
-    if (r.reinitialised) {
-      add_flag(f.quality, kReinitialised);
-      rep.reinitialised_frames.push_back(f.index);
-    }
-    if (!r.pose) continue;
-    if (!f.mask.empty() && o.smoothing > 0) {
-      // The agreement reported is that of the pose stored (after smoothing).
-      // Re-measuring costs one render per frame at the working size.
-      TrackerFrame masked;
-      masked.mask = tracker.prepare_mask(read_mask_png(o.take / f.mask));
-      r.iou = tracker.silhouette_iou(*r.pose, masked);
-    }
-    f.pose = tracked_record(f, r, pose_camera_to_world(*r.pose, camera));
-    ious.push_back(r.iou);
-    ++rep.frames;
-  }
-  rep.iou_mean = ious.empty() ? 0.0 : std::accumulate(ious.begin(), ious.end(), 0.0) / ious.size();
-  rep.iou_median = median_of(ious);
-
+  record_results(take, results, anchor, tracker, o, rep);
   if (o.refine_widths && rep.width_iou_after > 0) {
-    nlohmann::json body = shape_to_json(tracked_shape);
+    nlohmann::json body = shape_to_json(widths.shape());
     if (take.body_model && take.body_model->contains("height_source")) body["height_source"] = take.body_model->at("height_source");
     body["widths_source"] = "tracking";
     take.body_model = body;
   }
-  TakeStage stage;
-  stage.name = "tracking";
-  stage.software_version = kVersion;
-  stage.settings = {{"work_person_size", o.work_person_size},
-                    {"smoothing", o.smoothing},
-                    {"recovery", o.recovery},
-                    {"lost_iou", o.lost_iou},
-                    {"lost_after", o.lost_after},
-                    {"silhouette_term", o.tracker.use_silhouette},
-                    {"refine_widths", o.refine_widths},
-                    {"use_detections", o.use_detections},
-                    {"pyramid_levels", o.tracker.pyramid_levels},
-                    {"iterations_per_level", o.tracker.iterations_per_level}};
   rep.seconds = seconds_since(t0);
   rep.frames_per_second = rep.seconds > 0 ? rep.frames / rep.seconds : 0.0;
-  stage.seconds = rep.seconds;
-  stage.finished_utc = utc_now_iso8601();
-  stage.summary = rep.to_json();
-  replace_stage(take, stage);
+  replace_stage(take, tracking_stage(o, rep));
   report_progress(progress, 0.97, "writing the take");
   write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take);
   report_progress(progress, 1.0, "tracking done");

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <optional>
 
 #include <Eigen/Cholesky>
 #include <opencv2/imgproc.hpp>
@@ -209,6 +210,274 @@ cv::Mat eroded_mask(const cv::Mat& mask) {
   return out;
 }
 
+
+// A pyramid level as the objective sees it (the tracker owns the images).
+struct LevelView {
+  const cv::Mat* image;
+  const cv::Mat* grad_x;
+  const cv::Mat* grad_y;
+  const CameraModel* camera;
+};
+
+// A surface point whose brightness in the previous frame is known, per level.
+struct FlowPoint {
+  Part part;
+  Eigen::Vector3d local;          // part frame
+  std::vector<float> brightness;  // the previous frame's value, per level
+};
+
+// A point on the rim of the model's silhouette, with its outward normal.
+struct OutlinePoint {
+  Part part;
+  Eigen::Vector3d local, normal;  // part frame
+};
+
+// Points chosen on the previous frame, where the pose is known: facing the
+// camera, not hidden by a nearer part (the rasteriser's depth order), and well
+// inside the previous frame's mask (a model point on the background would tie
+// the limb to the static scene).
+std::vector<FlowPoint> select_flow_points(const BodyShape& shape, const std::vector<SurfacePoint>& surface,
+                                          const BodyPose& pose, const CameraModel& camera,
+                                          const std::vector<LevelView>& previous, const cv::Mat& previous_mask) {
+  const Kinematics kin = forward_kinematics(shape, pose);
+  const ModelImage labels = render_model(shape, kin, camera, false);
+  std::vector<FlowPoint> flow;
+  for (const SurfacePoint& s : surface) {
+    const PartFrame& f = kin.parts[index(s.part)];
+    const Eigen::Vector3d X = f.joint + f.rotation * s.local;
+    if (X.z() <= 0.05) continue;
+    const Eigen::Vector2d x = camera.project_camera_point(X);
+    if (!inside(*previous[0].image, x.x(), x.y())) continue;
+    const int row = static_cast<int>(std::lround(x.y())), col = static_cast<int>(std::lround(x.x()));
+    if (!previous_mask.empty() && previous_mask.at<uint8_t>(row, col) == 0) continue;
+    const double facing = -(f.rotation * s.normal).dot(X.normalized());
+    if (labels.labels.at<uint8_t>(row, col) != index(s.part) || facing <= 0.15) continue;
+    FlowPoint fp{s.part, s.local, std::vector<float>(previous.size())};
+    bool ok = true;
+    for (size_t l = 0; l < previous.size() && ok; ++l) {
+      const Eigen::Vector2d xl = previous[l].camera->project_camera_point(X);
+      ok = inside(*previous[l].image, xl.x(), xl.y());
+      if (ok) fp.brightness[l] = bilinear(*previous[l].image, xl.x(), xl.y());
+    }
+    if (ok) flow.push_back(std::move(fp));
+  }
+  return flow;
+}
+
+// The outline at `pose`: rim samples (nearly edge-on to the view) on the
+// model silhouette's edge, not hidden by a nearer part.
+std::vector<OutlinePoint> select_outline(const BodyShape& shape, const std::vector<SurfacePoint>& surface,
+                                         const BodyPose& pose, const CameraModel& camera) {
+  const Kinematics kin = forward_kinematics(shape, pose);
+  const ModelImage image = render_model(shape, kin, camera, false);
+  cv::Mat inside_model;
+  cv::distanceTransform(image.mask(), inside_model, cv::DIST_L2, 3);
+  std::vector<OutlinePoint> outline;
+  for (const SurfacePoint& sp : surface) {
+    const PartFrame& f = kin.parts[index(sp.part)];
+    const Eigen::Vector3d X = f.joint + f.rotation * sp.local;
+    if (X.z() <= 0.05) continue;
+    const Eigen::Vector2d x = camera.project_camera_point(X);
+    if (!inside(inside_model, x.x(), x.y())) continue;
+    const double facing = -(f.rotation * sp.normal).dot(X.normalized());
+    if (std::abs(facing) >= 0.25) continue;
+    const int row = static_cast<int>(std::lround(x.y())), col = static_cast<int>(std::lround(x.x()));
+    const uint8_t label = image.labels.at<uint8_t>(row, col);
+    if ((label == index(sp.part) || label == kNoPart) && inside_model.at<float>(row, col) <= 2.0f)
+      outline.push_back({sp.part, sp.local, sp.normal});
+  }
+  return outline;
+}
+
+// The robust cost of one frame's fit (Huber on every residual over its
+// sigma, plus the prior on the change from the start pose) and its
+// linearisation, rows weighted by the Huber weights (iteratively reweighted
+// least squares). Terms: brightness constancy, the silhouette both ways, the
+// frame's detection.
+class FrameObjective {
+ public:
+  struct Stats {
+    int flow_rows = 0, outline_rows = 0;
+    std::vector<double> flow_residuals;
+  };
+
+  FrameObjective(const BodyShape& shape, const TrackerSettings& settings, const CameraModel& camera,
+                 const std::vector<LevelView>& levels, const BodyPose& start)
+      : shape_(shape), cfg_(settings), camera_(camera), levels_(levels), start_(start), prior_(damping(settings)) {}
+
+  std::vector<FlowPoint> flow;
+  std::vector<OutlinePoint> outline;
+  Stats stats;  // of the last evaluation with a system
+
+  void set_mask(const cv::Mat& mask) {
+    field_ = mask_field(mask);
+    silhouette_ = true;
+  }
+
+  // Kept only when it agrees with the start pose well enough to be the same
+  // configuration (a front/back flip is not).
+  void set_detection(const BodyPose& detection, double confidence) {
+    if (articulation_distance(shape_, detection, start_) > cfg_.detection_gate) return;
+    detected_ = hip_relative_joints(shape_, detection);
+    detection_weight_ = std::clamp(confidence, 0.2, 1.0);
+  }
+  bool uses_detection() const { return !detected_.empty(); }
+
+  const Eigen::VectorXd& prior() const { return prior_; }
+  const BodyPose& start() const { return start_; }
+
+  double evaluate(const BodyPose& pose, int level, NormalEquations* ne) {
+    const Kinematics kin = forward_kinematics(shape_, pose);
+    Accumulator acc{ne, ne ? chain_blocks(pose, kin) : ChainBlocks{}, 0.5 * prior_.dot(pose_difference(pose, start_).cwiseAbs2())};
+    if (ne) stats = Stats{};
+    add_flow(kin, level, acc);
+    add_detection(kin, acc);
+    if (silhouette_) add_silhouette(kin, acc);
+    return acc.cost;
+  }
+
+ private:
+  struct Accumulator {
+    NormalEquations* ne;
+    ChainBlocks blocks;
+    double cost;
+    void add(Part part, const Eigen::Vector3d& X, const Eigen::Vector3d& direction, double r, double sigma,
+             double threshold, double weight) {
+      const double u = std::abs(r / sigma);
+      cost += weight * (u <= threshold ? 0.5 * u * u : threshold * u - 0.5 * threshold * threshold);
+      if (ne) ne->add(make_row(blocks, part, X, direction), r, weight / (sigma * sigma) * huber_weight(u, threshold));
+    }
+  };
+
+  // Brightness constancy: I_t(x(s)) - I_{t-1}(x0), one row per point.
+  void add_flow(const Kinematics& kin, int l, Accumulator& acc) {
+    const LevelView& level = levels_[static_cast<size_t>(l)];
+    Eigen::Matrix<double, 2, 3> Jp;
+    for (const FlowPoint& fp : flow) {
+      const Eigen::Vector3d X = kin.to_reference(fp.part, fp.local);
+      if (X.z() <= 0.05) continue;
+      const Eigen::Vector2d x = level.camera->project_camera_point(X, &Jp);
+      if (!inside(*level.image, x.x(), x.y())) continue;
+      const double r = bilinear(*level.image, x.x(), x.y()) - fp.brightness[static_cast<size_t>(l)];
+      const Eigen::RowVector2d grad(bilinear(*level.grad_x, x.x(), x.y()), bilinear(*level.grad_y, x.x(), x.y()));
+      acc.add(fp.part, X, (grad * Jp).transpose(), r, cfg_.intensity_sigma, cfg_.huber, 1.0);
+      if (acc.ne) {
+        stats.flow_residuals.push_back(std::abs(r));
+        ++stats.flow_rows;
+      }
+    }
+  }
+
+  // The detection: 14 joints minus the hips' midpoint, each axis one row.
+  void add_detection(const Kinematics& kin, Accumulator& acc) {
+    if (detected_.empty()) return;
+    const std::vector<Eigen::Vector3d> joints = cmu_joints(shape_, kin);
+    const Eigen::Vector3d hips = 0.5 * (joints[kLeftHip] + joints[kRightHip]);
+    const double sigma = cfg_.detection_sigma;
+    for (size_t j = 0; j < joints.size(); ++j) {
+      const Eigen::Vector3d r = (joints[j] - hips) - detected_[j];
+      for (int axis = 0; axis < 3; ++axis) {
+        const double u = std::abs(r[axis] / sigma);
+        acc.cost += detection_weight_ * (u <= cfg_.huber ? 0.5 * u * u : cfg_.huber * u - 0.5 * cfg_.huber * cfg_.huber);
+        if (!acc.ne) continue;
+        // d(joint - hips): the joint's row minus the mean of the hips' rows.
+        const Eigen::Vector3d e = Eigen::Vector3d::Unit(axis);
+        std::array<double, kParams> dense{};
+        const auto accumulate = [&](const SparseRow& row, double factor) {
+          for (int k = 0; k < row.count; ++k) dense[static_cast<size_t>(row.column[k])] += factor * row.value[k];
+        };
+        accumulate(make_row(acc.blocks, part_carrying_cmu_joint(static_cast<int>(j)), joints[j], e), 1.0);
+        accumulate(make_row(acc.blocks, Part::kTorso, joints[kLeftHip], e), -0.5);
+        accumulate(make_row(acc.blocks, Part::kTorso, joints[kRightHip], e), -0.5);
+        acc.ne->add_dense(dense, r[axis], detection_weight_ / (sigma * sigma) * huber_weight(u, cfg_.huber));
+      }
+    }
+  }
+
+  // (1) Model outline -> the mask's edge (the signed distance should be 0);
+  // each outline point carries its outward image normal, so a point is only
+  // pulled to an edge that faces the same way. (2) The mask's edge -> the
+  // nearest outline point facing the same way, for mask the model does not
+  // reach yet (a limb in full swing).
+  void add_silhouette(const Kinematics& kin, Accumulator& acc) {
+    struct Projected {
+      Eigen::Vector2d x, normal;
+      Eigen::Vector3d X;
+      Part part;
+    };
+    std::vector<Projected> projected;
+    Eigen::Matrix<double, 2, 3> Jp;
+    for (const OutlinePoint& op : outline) {
+      const PartFrame& f = kin.parts[index(op.part)];
+      const Eigen::Vector3d X = f.joint + f.rotation * op.local;
+      if (X.z() <= 0.05) continue;
+      const Eigen::Vector2d x = camera_.project_camera_point(X, &Jp);
+      if (!inside(field_.distance, x.x(), x.y())) continue;
+      const Eigen::Vector2d n2 = Jp * (f.rotation * op.normal);
+      if (n2.norm() < 1e-9) continue;
+      projected.push_back({x, n2.normalized(), X, op.part});
+      const double r = bilinear(field_.distance, x.x(), x.y());
+      const Eigen::RowVector2d grad(bilinear(field_.grad_x, x.x(), x.y()), bilinear(field_.grad_y, x.x(), x.y()));
+      // Deep inside the mask with the nearest edge behind it: the outline
+      // lies over another part of the person, which says nothing here.
+      if (r < -2.0 && grad.dot(projected.back().normal) < 0.0) continue;
+      acc.add(op.part, X, (grad * Jp).transpose(), r, cfg_.silhouette_sigma, cfg_.huber, cfg_.silhouette_weight);
+      if (acc.ne) ++stats.outline_rows;
+    }
+    if (!cfg_.mask_to_model) return;
+    const double reach = cfg_.silhouette_reach / cfg_.silhouette_sigma;
+    for (const Eigen::Vector2d& c : field_.contour) {
+      Eigen::Vector2d nc(bilinear(field_.grad_x, c.x(), c.y()), bilinear(field_.grad_y, c.x(), c.y()));
+      if (nc.norm() < 1e-6) continue;
+      nc.normalize();
+      const Projected* best = nullptr;
+      double best_d2 = std::numeric_limits<double>::infinity();
+      for (const Projected& p : projected) {
+        const double d2 = (p.x - c).squaredNorm();
+        if (p.normal.dot(nc) >= 0.3 && d2 < best_d2) {
+          best_d2 = d2;
+          best = &p;
+        }
+      }
+      if (!best || best_d2 < 9.0) continue;  // within 3 px: matched already
+      const Eigen::Vector2d e = best->x - c;
+      const double r = e.norm();
+      camera_.project_camera_point(best->X, &Jp);
+      acc.add(best->part, best->X, ((e / r).transpose() * Jp).transpose(), r, cfg_.silhouette_sigma, reach,
+              cfg_.silhouette_weight);
+    }
+  }
+
+  const BodyShape& shape_;
+  const TrackerSettings& cfg_;
+  const CameraModel& camera_;
+  const std::vector<LevelView>& levels_;
+  BodyPose start_;
+  Eigen::VectorXd prior_;
+  MaskField field_;
+  bool silhouette_ = false;
+  std::vector<Eigen::Vector3d> detected_;
+  double detection_weight_ = 1.0;
+};
+
+// One damped Gauss-Newton step on `level`, accepted only if the cost falls;
+// else shorter ones (the silhouette's correspondences make the cost far from
+// quadratic). None when no step helps.
+std::optional<BodyPose> gauss_newton_step(FrameObjective& objective, const BodyPose& pose, int level) {
+  NormalEquations ne;
+  const double cost = objective.evaluate(pose, level, &ne);
+  Eigen::MatrixXd H = ne.H;
+  H.diagonal() += objective.prior();
+  const Eigen::VectorXd rhs = -ne.g - objective.prior().cwiseProduct(pose_difference(pose, objective.start()));
+  Eigen::VectorXd delta = H.ldlt().solve(rhs);
+  if (!delta.allFinite()) return std::nullopt;
+  for (int tries = 0; tries < 4; ++tries, delta *= 0.5) {
+    const BodyPose trial = clamp_to_limits(apply_pose_step(pose, delta));
+    if (objective.evaluate(trial, level, nullptr) < cost) return trial;
+  }
+  return std::nullopt;
+}
+
 }  // namespace
 
 double articulation_distance(const BodyShape& shape, const BodyPose& a, const BodyPose& b) {
@@ -297,240 +566,46 @@ TrackStep FlowTracker::track(const TrackerFrame& frame, const BodyPose* detectio
   if (frame.grey.size() != cv::Size(work_camera_.width, work_camera_.height))
     throw InputError("tracking: frame not prepared for this tracker (use FlowTracker::prepare)");
   const std::vector<Level> current = build_pyramid(frame.grey);
-  const int levels = settings_.pyramid_levels;
-
-  // Points chosen on the previous frame, where the pose is known: facing the
-  // camera and not hidden by a nearer part (the rasteriser's depth order).
-  const Kinematics kin0 = forward_kinematics(shape_, pose_);
-  const ModelImage labels = render_model(shape_, kin0, work_camera_, false);
-  struct FlowPoint {
-    Part part;
-    Eigen::Vector3d local;
-    std::vector<float> brightness;  // the previous frame's value, per level
-  };
-  struct OutlinePoint {
-    Part part;
-    Eigen::Vector3d local, normal;  // part frame
-  };
-  std::vector<FlowPoint> flow;
-  const std::vector<SurfacePoint> surface = model_surface(shape_, settings_);
-  for (const SurfacePoint& s : surface) {
-    const PartFrame& f = kin0.parts[index(s.part)];
-    const Eigen::Vector3d X = f.joint + f.rotation * s.local;
-    if (X.z() <= 0.05) continue;
-    const Eigen::Vector2d x = work_camera_.project_camera_point(X);
-    if (!inside(previous_[0].image, x.x(), x.y())) continue;
-    const uint8_t label = labels.labels.at<uint8_t>(static_cast<int>(std::lround(x.y())), static_cast<int>(std::lround(x.x())));
-    const double facing = -(f.rotation * s.normal).dot(X.normalized());
-    const int row = static_cast<int>(std::lround(x.y())), col = static_cast<int>(std::lround(x.x()));
-    // Only points well inside the previous frame's mask: a model point that
-    // falls on the background would tie the limb to the static scene.
-    if (!previous_mask_.empty() && previous_mask_.at<uint8_t>(row, col) == 0) continue;
-    if (label == index(s.part) && facing > 0.15) {
-      FlowPoint fp{s.part, s.local, std::vector<float>(static_cast<size_t>(levels))};
-      bool ok = true;
-      for (int l = 0; l < levels && ok; ++l) {
-        const Eigen::Vector2d xl = previous_[l].camera.project_camera_point(X);
-        ok = inside(previous_[l].image, xl.x(), xl.y());
-        if (ok) fp.brightness[l] = bilinear(previous_[l].image, xl.x(), xl.y());
-      }
-      if (ok) flow.push_back(std::move(fp));
-    }
-  }
-
-  const bool silhouette = settings_.use_silhouette && !frame.mask.empty() && cv::countNonZero(frame.mask) > 0;
-  MaskField field;
-  if (silhouette) field = mask_field(frame.mask);
-
-  const Eigen::VectorXd prior = damping(settings_);
-  // Start from (and hold the prior at) the pose moved on by part of the last
-  // frame's change: limbs in full swing keep going.
-  const Eigen::VectorXd start =
-      pose_to_vector(clamp_to_limits(apply_pose_step(pose_, settings_.predict * velocity_)));
-  Eigen::VectorXd s = start;
-  const BodyPose start_pose = pose_from_vector(start);
   const TrackerSettings& cfg = settings_;
-  const double reach = cfg.silhouette_reach / cfg.silhouette_sigma;
+  const int levels = cfg.pyramid_levels;
+  std::vector<LevelView> previous_views, current_views;
+  for (const Level& l : previous_) previous_views.push_back({&l.image, &l.grad_x, &l.grad_y, &l.camera});
+  for (const Level& l : current) current_views.push_back({&l.image, &l.grad_x, &l.grad_y, &l.camera});
+
+  const std::vector<SurfacePoint> surface = model_surface(shape_, cfg);
+  // Start from (and hold the prior at) the pose moved on by part of the last
+  // frame's change (settings.predict, 0 by default).
+  const BodyPose start_pose = clamp_to_limits(apply_pose_step(pose_, cfg.predict * velocity_));
+  const bool silhouette = cfg.use_silhouette && !frame.mask.empty() && cv::countNonZero(frame.mask) > 0;
+
+  FrameObjective objective(shape_, cfg, work_camera_, current_views, start_pose);
+  objective.flow = select_flow_points(shape_, surface, pose_, work_camera_, previous_views, previous_mask_);
+  if (silhouette) objective.set_mask(frame.mask);
+  if (detection) objective.set_detection(*detection, detection_confidence);
+
   TrackStep step;
-  std::vector<double> residuals;
-  int outline_rows = 0;
-
-  // The detection's joints relative to its hips, if it agrees with the
-  // tracked pose well enough to be the same configuration.
-  std::vector<Eigen::Vector3d> detected;
-  if (detection) {
-    if (articulation_distance(shape_, *detection, start_pose) <= cfg.detection_gate)
-      detected = hip_relative_joints(shape_, *detection);
-  }
-  step.detection_used = !detected.empty();
-  const double detection_weight = std::clamp(detection_confidence, 0.2, 1.0);
-
-  // The outline: surface points on the rim of the model's silhouette at the
-  // pose being refined (the rim slides over the surface as the body turns,
-  // so it is chosen again at every iteration), not hidden by a nearer part.
-  std::vector<OutlinePoint> outline;
-  const auto select_outline = [&](const Eigen::VectorXd& v) {
-    outline.clear();
-    const Kinematics kin = forward_kinematics(shape_, pose_from_vector(v));
-    const ModelImage image = render_model(shape_, kin, work_camera_, false);
-    cv::Mat inside_model;
-    cv::distanceTransform(image.mask(), inside_model, cv::DIST_L2, 3);
-    for (const SurfacePoint& sp : surface) {
-      const PartFrame& f = kin.parts[index(sp.part)];
-      const Eigen::Vector3d X = f.joint + f.rotation * sp.local;
-      if (X.z() <= 0.05) continue;
-      const Eigen::Vector2d x = work_camera_.project_camera_point(X);
-      if (!inside(inside_model, x.x(), x.y())) continue;
-      const double facing = -(f.rotation * sp.normal).dot(X.normalized());
-      if (std::abs(facing) >= 0.25) continue;
-      const int row = static_cast<int>(std::lround(x.y())), col = static_cast<int>(std::lround(x.x()));
-      const uint8_t label = image.labels.at<uint8_t>(row, col);
-      if ((label == index(sp.part) || label == kNoPart) && inside_model.at<float>(row, col) <= 2.0f)
-        outline.push_back({sp.part, sp.local, sp.normal});
-    }
-  };
-
-  // The robust cost at pose vector `v` on pyramid level `l` (Huber on every
-  // residual over its sigma, plus the prior); with `ne` also the linearised
-  // system, rows weighted by the Huber weights (iteratively reweighted).
-  const auto evaluate = [&](const Eigen::VectorXd& v, int l, NormalEquations* ne) {
-    const Level& level = current[static_cast<size_t>(l)];
-    const BodyPose pose = pose_from_vector(v);
-    const Kinematics kin = forward_kinematics(shape_, pose);
-    const ChainBlocks blocks = ne ? chain_blocks(pose, kin) : ChainBlocks{};
-    double cost = 0.5 * prior.dot(pose_difference(pose, start_pose).cwiseAbs2());
-    const auto add = [&](Part part, const Eigen::Vector3d& X, const Eigen::Vector3d& direction, double r, double sigma,
-                         double threshold, double weight) {
-      const double u = std::abs(r / sigma);
-      cost += weight * (u <= threshold ? 0.5 * u * u : threshold * u - 0.5 * threshold * threshold);
-      if (ne) ne->add(make_row(blocks, part, X, direction), r, weight / (sigma * sigma) * huber_weight(u, threshold));
-    };
-    if (ne) residuals.clear();
-    Eigen::Matrix<double, 2, 3> Jp;
-    for (const FlowPoint& fp : flow) {
-      const Eigen::Vector3d X = kin.to_reference(fp.part, fp.local);
-      if (X.z() <= 0.05) continue;
-      const Eigen::Vector2d x = level.camera.project_camera_point(X, &Jp);
-      if (!inside(level.image, x.x(), x.y())) continue;
-      const double r = bilinear(level.image, x.x(), x.y()) - fp.brightness[static_cast<size_t>(l)];
-      const Eigen::RowVector2d grad(bilinear(level.grad_x, x.x(), x.y()), bilinear(level.grad_y, x.x(), x.y()));
-      add(fp.part, X, (grad * Jp).transpose(), r, cfg.intensity_sigma, cfg.huber, 1.0);
-      if (ne) residuals.push_back(std::abs(r));
-    }
-    if (!detected.empty()) {
-      // 14 joints minus the hips' midpoint, each axis one row.
-      const std::vector<Eigen::Vector3d> joints = cmu_joints(shape_, kin);
-      const Eigen::Vector3d hips = 0.5 * (joints[kLeftHip] + joints[kRightHip]);
-      for (size_t j = 0; j < joints.size(); ++j) {
-        const Eigen::Vector3d r = (joints[j] - hips) - detected[j];
-        for (int axis = 0; axis < 3; ++axis) {
-          const Eigen::Vector3d e = Eigen::Vector3d::Unit(axis);
-          const double u = std::abs(r[axis] / cfg.detection_sigma);
-          cost += detection_weight * (u <= cfg.huber ? 0.5 * u * u : cfg.huber * u - 0.5 * cfg.huber * cfg.huber);
-          if (!ne) continue;
-          // d(joint - hips): the joint's row minus the mean of the hips' rows.
-          const Part carrier = part_carrying_cmu_joint(static_cast<int>(j));
-          const SparseRow row = make_row(blocks, carrier, joints[j], e);
-          const SparseRow left = make_row(blocks, Part::kTorso, joints[kLeftHip], e);
-          const SparseRow right = make_row(blocks, Part::kTorso, joints[kRightHip], e);
-          std::array<double, kParams> dense{};
-          for (int k = 0; k < row.count; ++k) dense[static_cast<size_t>(row.column[k])] += row.value[k];
-          for (int k = 0; k < left.count; ++k) dense[static_cast<size_t>(left.column[k])] -= 0.5 * left.value[k];
-          for (int k = 0; k < right.count; ++k) dense[static_cast<size_t>(right.column[k])] -= 0.5 * right.value[k];
-          ne->add_dense(dense, r[axis],
-                        detection_weight / (cfg.detection_sigma * cfg.detection_sigma) * huber_weight(u, cfg.huber));
-        }
-      }
-    }
-    if (!silhouette) return cost;
-    // Model outline -> the mask's edge (the signed distance should be 0).
-    // Each outline point carries its outward normal in the image, so a point
-    // is only pulled to an edge that faces the same way.
-    struct Projected {
-      Eigen::Vector2d x, normal;
-      Eigen::Vector3d X;
-      Part part;
-    };
-    std::vector<Projected> projected;
-    int rows = 0;
-    for (const OutlinePoint& op : outline) {
-      const PartFrame& f = kin.parts[index(op.part)];
-      const Eigen::Vector3d X = f.joint + f.rotation * op.local;
-      if (X.z() <= 0.05) continue;
-      const Eigen::Vector2d x = work_camera_.project_camera_point(X, &Jp);
-      if (!inside(field.distance, x.x(), x.y())) continue;
-      const Eigen::Vector2d n2 = Jp * (f.rotation * op.normal);
-      if (n2.norm() < 1e-9) continue;
-      projected.push_back({x, n2.normalized(), X, op.part});
-      const double r = bilinear(field.distance, x.x(), x.y());
-      const Eigen::RowVector2d grad(bilinear(field.grad_x, x.x(), x.y()), bilinear(field.grad_y, x.x(), x.y()));
-      // Deep inside the mask with the nearest edge behind it: the outline
-      // lies over another part of the person, which says nothing here.
-      if (r < -2.0 && grad.dot(projected.back().normal) < 0.0) continue;
-      add(op.part, X, (grad * Jp).transpose(), r, cfg.silhouette_sigma, cfg.huber, cfg.silhouette_weight);
-      ++rows;
-    }
-    if (ne) outline_rows = rows;
-    if (!cfg.mask_to_model) return cost;
-    // The mask's edge -> the nearest outline point facing the same way, for
-    // mask the model does not reach yet (a limb in full swing).
-    for (const Eigen::Vector2d& c : field.contour) {
-      Eigen::Vector2d nc(bilinear(field.grad_x, c.x(), c.y()), bilinear(field.grad_y, c.x(), c.y()));
-      if (nc.norm() < 1e-6) continue;
-      nc.normalize();
-      int best = -1;
-      double best_d2 = std::numeric_limits<double>::infinity();
-      for (size_t i = 0; i < projected.size(); ++i) {
-        if (projected[i].normal.dot(nc) < 0.3) continue;
-        const double d2 = (projected[i].x - c).squaredNorm();
-        if (d2 < best_d2) {
-          best_d2 = d2;
-          best = static_cast<int>(i);
-        }
-      }
-      if (best < 0 || best_d2 < 9.0) continue;  // within 3 px: matched already
-      const Projected& p = projected[static_cast<size_t>(best)];
-      const Eigen::Vector2d e = p.x - c;
-      const double r = e.norm();
-      work_camera_.project_camera_point(p.X, &Jp);
-      add(p.part, p.X, ((e / r).transpose() * Jp).transpose(), r, cfg.silhouette_sigma, reach, cfg.silhouette_weight);
-    }
-    return cost;
-  };
-
+  step.detection_used = objective.uses_detection();
+  BodyPose pose = start_pose;
   for (int l = levels - 1; l >= 0; --l) {
     for (int it = 0; it < cfg.iterations_per_level; ++it) {
-      if (silhouette && (cfg.reselect_outline || (l == levels - 1 && it == 0))) select_outline(s);
-      NormalEquations ne;
-      const double cost = evaluate(s, l, &ne);
+      if (silhouette && (cfg.reselect_outline || (l == levels - 1 && it == 0)))
+        objective.outline = select_outline(shape_, surface, pose, work_camera_);
+      const std::optional<BodyPose> next = gauss_newton_step(objective, pose, l);
       if (l == 0) {
-        step.flow_points = static_cast<int>(residuals.size());
-        step.outline_points = outline_rows;
+        step.flow_points = objective.stats.flow_rows;
+        step.outline_points = objective.stats.outline_rows;
       }
-      Eigen::MatrixXd H = ne.H;
-      H.diagonal() += prior;
-      const Eigen::VectorXd rhs = -ne.g - prior.cwiseProduct(pose_difference(pose_from_vector(s), start_pose));
-      Eigen::VectorXd delta = H.ldlt().solve(rhs);
-      if (!delta.allFinite()) break;
-      // Accept the step only if the cost falls; else try shorter ones (the
-      // silhouette's correspondences make the cost far from quadratic).
-      bool accepted = false;
-      for (int tries = 0; tries < 4 && !accepted; ++tries, delta *= 0.5) {
-        const Eigen::VectorXd trial = pose_to_vector(clamp_to_limits(apply_pose_step(pose_from_vector(s), delta)));
-        const double trial_cost = evaluate(trial, l, nullptr);
-        if (trial_cost < cost) {
-          s = trial;
-          accepted = true;
-        }
-      }
-      if (!accepted || delta.norm() < 1e-5) break;
+      if (!next) break;
+      const double moved = pose_difference(*next, pose).norm();
+      pose = *next;
+      if (moved < 1e-5) break;
     }
   }
-  if (silhouette && cfg.limb_search) s = pose_to_vector(search_limbs(pose_from_vector(s), frame.mask));
-  velocity_ = pose_difference(pose_from_vector(s), pose_);
-  pose_ = pose_from_vector(s);
+  if (silhouette && cfg.limb_search) pose = search_limbs(pose, frame.mask);
+  velocity_ = pose_difference(pose, pose_);
+  pose_ = pose;
   step.pose = pose_;
-  step.flow_residual = median_of(residuals);
+  step.flow_residual = median_of(objective.stats.flow_residuals);
   step.iou = silhouette_iou(pose_, frame);
   previous_ = current;
   previous_mask_ = eroded_mask(frame.mask);
