@@ -31,8 +31,12 @@ assert not os.path.exists(take)
 
 settings.video_path = video
 settings.frames = frames
+settings.smoothing = 2.0
 result = bpy.ops.kagemusha.capture()
 assert result == {"FINISHED"}, result
 assert os.path.isfile(os.path.join(take, "take.json")), "no take written"
 assert bpy.path.abspath(settings.take_dir).rstrip("/") == take
+import json  # noqa: E402
+stage = [s for s in json.load(open(os.path.join(take, "take.json")))["stages"] if s["name"] == "tracking"][0]
+assert stage["settings"]["smoothing"] == 2.0, stage["settings"]
 print("CAPTURE OK")

@@ -31,8 +31,10 @@ def _capture_work(native, settings):
                    "camera": settings.camera_name,
                    "frames": settings.frames}
 
+    track = {"smoothing": settings.smoothing}
+
     def work(progress):
-        return capture.capture(native, video, take, silhouettes=silhouettes, progress=progress)
+        return capture.capture(native, video, take, silhouettes=silhouettes, track=track, progress=progress)
 
     return work, video, take
 

@@ -57,6 +57,7 @@ class KAGEMUSHA_PT_capture(_KagemushaSidebar, bpy.types.Panel):
         row = layout.row(align=True)
         row.prop(settings, "camera_name")
         row.prop(settings, "frames")
+        layout.prop(settings, "smoothing")
         layout.prop(settings, "take_dir")
         layout.operator("kagemusha.capture", icon="RENDER_ANIMATION")
 

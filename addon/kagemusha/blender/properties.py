@@ -20,6 +20,9 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
         subtype="FILE_PATH")
     camera_name: bpy.props.StringProperty(name="Camera", description="Camera name in the calibration file")
     frames: bpy.props.StringProperty(name="Frames", description="Source frames A:B (end excluded); empty: all")
+    smoothing: bpy.props.FloatProperty(
+        name="Smoothing", description="Temporal smoothing of the tracked motion, in frames (0: off)",
+        default=1.0, min=0.0, max=10.0)
 
 
 CLASSES = (KagemushaSceneSettings,)
