@@ -35,6 +35,7 @@ add_library(kagemusha_core STATIC
   src/track/shape_refinement.cpp
   src/model/body_model.cpp
   src/model/joint_fit.cpp
+  src/model/body_mesh.cpp
   src/model/rasterizer.cpp
   src/initialise/silhouette_database.cpp
   src/initialise/centre_lines.cpp

@@ -13,6 +13,7 @@
 #include "bindings.h"
 #include "conversions.h"
 #include "kagemusha/initialise/initial_pose.h"
+#include "kagemusha/model/body_mesh.h"
 #include "kagemusha/model/joint_fit.h"
 #include "kagemusha/pipeline/tracking_job.h"
 #include "kagemusha/take/pose_json.h"
@@ -159,6 +160,58 @@ void bind_track(py::module_& m) {
       },
       py::arg("shape"), py::arg("poses"), py::arg("masks"), py::arg("camera"),
       "Scale the parts' cross-sections so the model's silhouettes (world-frame poses) fit the masks.");
+  m.def(
+      "build_body_mesh",
+      [](const py::object& shape, double cell) {
+        const BodyShape s = python::shape_arg(shape);
+        BodyMeshSpec spec;
+        spec.cell = cell;
+        BodyMesh mesh;
+        {
+          py::gil_scoped_release release;
+          mesh = build_body_mesh(s, spec);
+        }
+        const auto rows = [](auto n, auto width) { return py::array_t<float>({static_cast<py::ssize_t>(n), static_cast<py::ssize_t>(width)}); };
+        py::array_t<float> positions = rows(mesh.positions.size(), 3), normals = rows(mesh.positions.size(), 3);
+        py::array_t<float> weights = rows(mesh.positions.size(), 4), uv = rows(mesh.triangles.size() * 3, 2);
+        py::array_t<int32_t> triangles({static_cast<py::ssize_t>(mesh.triangles.size()), py::ssize_t{3}});
+        py::array_t<int32_t> weight_parts({static_cast<py::ssize_t>(mesh.positions.size()), py::ssize_t{4}});
+        py::array_t<int32_t> triangle_part(static_cast<py::ssize_t>(mesh.triangles.size()));
+        auto P = positions.mutable_unchecked<2>(), N = normals.mutable_unchecked<2>(), W = weights.mutable_unchecked<2>();
+        auto U = uv.mutable_unchecked<2>();
+        auto T = triangles.mutable_unchecked<2>(), WP = weight_parts.mutable_unchecked<2>();
+        auto TP = triangle_part.mutable_unchecked<1>();
+        for (size_t v = 0; v < mesh.positions.size(); ++v)
+          for (int k = 0; k < 4; ++k) {
+            if (k < 3) {
+              P(v, k) = mesh.positions[v][k];
+              N(v, k) = mesh.normals[v][k];
+            }
+            W(v, k) = mesh.weights[v][k];
+            WP(v, k) = mesh.weight_parts[v][k];
+          }
+        for (size_t t = 0; t < mesh.triangles.size(); ++t) {
+          TP(t) = mesh.triangle_part[t];
+          for (int c = 0; c < 3; ++c) {
+            T(t, c) = mesh.triangles[t][c];
+            U(3 * t + c, 0) = mesh.corner_uv[t][c].x();
+            U(3 * t + c, 1) = mesh.corner_uv[t][c].y();
+          }
+        }
+        py::dict d;
+        d["positions"] = positions;
+        d["normals"] = normals;
+        d["triangles"] = triangles;
+        d["corner_uv"] = uv;
+        d["triangle_part"] = triangle_part;
+        d["weight_parts"] = weight_parts;
+        d["weights"] = weights;
+        d["bind_pose"] = json_to_python(pose_to_json(mesh.bind_pose));
+        return d;
+      },
+      py::arg("shape") = py::none(), py::arg("cell") = 0.012,
+      "The body surface both halves share (bind pose, body frame): positions, normals, triangles, per-corner "
+      "atlas UVs, per-triangle part, four skin weights per vertex.");
   m.def("tracking_work_scale", &tracking_work_scale, py::arg("person_pixels"), py::arg("target_pixels") = 320.0);
   m.def(
       "track_take",

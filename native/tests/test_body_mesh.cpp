@@ -1,0 +1,105 @@
+// The body mesh both halves share: closed and crack-free, on the parts'
+// smooth union, skin weights that sum to one, UVs inside each part's tile.
+#include <algorithm>
+#include <cmath>
+#include <map>
+#include <set>
+
+#include <gtest/gtest.h>
+
+#include "kagemusha/model/body_mesh.h"
+#include "kagemusha/util/errors.h"
+
+namespace kagemusha {
+namespace {
+
+class BodyMeshTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() { mesh_ = new BodyMesh(build_body_mesh(BodyShape::standard_adult(1.75))); }
+  static void TearDownTestSuite() { delete mesh_; }
+  static BodyMesh* mesh_;
+};
+BodyMesh* BodyMeshTest::mesh_ = nullptr;
+
+TEST_F(BodyMeshTest, IsOneClosedOrientedSurface) {
+  const BodyMesh& m = *mesh_;
+  ASSERT_GT(m.triangles.size(), 5000u);
+  // Every edge in exactly two triangles, once in each direction: no cracks,
+  // no flipped faces.
+  std::map<std::pair<int, int>, int> directed;
+  for (const Eigen::Vector3i& t : m.triangles)
+    for (int c = 0; c < 3; ++c) ++directed[{t[c], t[(c + 1) % 3]}];
+  size_t undirected = 0;
+  for (const auto& [edge, count] : directed) {
+    EXPECT_EQ(count, 1) << "edge " << edge.first << "-" << edge.second << " used twice the same way";
+    EXPECT_EQ(directed.count({edge.second, edge.first}), 1u) << "open edge " << edge.first << "-" << edge.second;
+    ++undirected;
+  }
+  undirected /= 2;
+  // One piece of genus 0 (no handle where an arm touches the body): V - E + F = 2.
+  const long euler = static_cast<long>(m.positions.size()) - static_cast<long>(undirected) + static_cast<long>(m.triangles.size());
+  EXPECT_EQ(euler, 2);
+}
+
+TEST_F(BodyMeshTest, LiesOnThePartsAndFacesOutwards) {
+  const BodyShape shape = BodyShape::standard_adult(1.75);
+  const Kinematics kin = forward_kinematics(shape, mesh_->bind_pose);
+  const double blend = BodyMeshSpec{}.blend;
+  std::vector<double> offsets;
+  for (size_t v = 0; v < mesh_->positions.size(); v += 7) {
+    const Eigen::Vector3d x = mesh_->positions[v].cast<double>();
+    double nearest = 1e9;
+    for (int i = 0; i < kPartCount; ++i) {
+      const PartFrame& f = kin.parts[i];
+      nearest = std::min(nearest, part_distance(shape, static_cast<Part>(i), f.rotation.transpose() * (x - f.joint)));
+    }
+    // On the smooth union: never inside a solid, and outside the nearest one
+    // only where parts meet, by at most the blend's reach (k log 4).
+    offsets.push_back(nearest);
+    EXPECT_LT(nearest, blend * std::log(4.0)) << "vertex " << v << " floats off the body";
+    EXPECT_GT(nearest, -0.002) << "vertex " << v << " sinks into the body";
+    EXPECT_NEAR(mesh_->normals[v].norm(), 1.0f, 1e-4);
+  }
+  std::nth_element(offsets.begin(), offsets.begin() + static_cast<long>(offsets.size() / 2), offsets.end());
+  EXPECT_LT(offsets[offsets.size() / 2], 0.0015);  // most of the surface is the parts' own
+  // The mesh is as tall as the person (bind pose: standing, arms lowered).
+  float lo = 1e9f, hi = -1e9f;
+  for (const Eigen::Vector3f& p : mesh_->positions) {
+    lo = std::min(lo, p.y());
+    hi = std::max(hi, p.y());
+  }
+  EXPECT_NEAR(hi - lo, 1.75, 0.08);
+}
+
+TEST_F(BodyMeshTest, WeightsAndUvsAreWellFormed) {
+  const BodyMesh& m = *mesh_;
+  for (size_t v = 0; v < m.positions.size(); ++v) {
+    EXPECT_NEAR(m.weights[v].sum(), 1.0f, 1e-4);
+    EXPECT_GE(m.weight_parts[v][0], 0);
+  }
+  std::set<int> parts_with_triangles;
+  for (size_t t = 0; t < m.triangles.size(); ++t) {
+    const Eigen::Vector4f tile = atlas_tile(static_cast<Part>(m.triangle_part[t]));
+    parts_with_triangles.insert(m.triangle_part[t]);
+    for (const Eigen::Vector2f& uv : m.corner_uv[t]) {
+      EXPECT_GE(uv.x(), tile[0]);
+      EXPECT_LE(uv.x(), tile[0] + tile[2]);
+      EXPECT_GE(uv.y(), tile[1]);
+      EXPECT_LE(uv.y(), tile[1] + tile[3]);
+    }
+  }
+  EXPECT_EQ(parts_with_triangles.size(), static_cast<size_t>(kPartCount));  // every part has its chart
+}
+
+TEST(BodyMesh, RejectsBadSpecs) {
+  BodyMeshSpec spec;
+  spec.cell = 0.5;
+  EXPECT_THROW(build_body_mesh(BodyShape::standard_adult(), spec), InputError);
+  spec = BodyMeshSpec{};
+  spec.atlas_columns = 2;
+  spec.atlas_rows = 2;
+  EXPECT_THROW(build_body_mesh(BodyShape::standard_adult(), spec), InputError);
+}
+
+}  // namespace
+}  // namespace kagemusha
