@@ -91,6 +91,32 @@ TEST_F(BodyMeshTest, WeightsAndUvsAreWellFormed) {
   EXPECT_EQ(parts_with_triangles.size(), static_cast<size_t>(kPartCount));  // every part has its chart
 }
 
+TEST_F(BodyMeshTest, SkinsToAnyPoseRigidlyWherePartsDoNotBlend) {
+  const BodyShape shape = BodyShape::standard_adult(1.75);
+  std::vector<Eigen::Vector3f> p, n;
+  pose_body_mesh(shape, *mesh_, mesh_->bind_pose, p, n);
+  for (size_t v = 0; v < p.size(); v += 11) EXPECT_LT((p[v] - mesh_->positions[v]).norm(), 1e-5f);
+  // Bend the left elbow and turn the body: a vertex held by the forearm alone
+  // keeps its place in the forearm's frame.
+  BodyPose pose = mesh_->bind_pose;
+  pose.root_position = Eigen::Vector3f(0.3f, 0.9f, 2.0f).cast<double>();
+  pose.root_rotation = Eigen::Vector3d(0.0, 0.7, 0.0);
+  pose.joint_rotation[index(Part::kLeftForearm)] = Eigen::Vector3d(-1.2, 0.0, 0.0);
+  pose_body_mesh(shape, *mesh_, pose, p, n);
+  const Kinematics bind = forward_kinematics(shape, mesh_->bind_pose), posed = forward_kinematics(shape, pose);
+  const PartFrame& fb = bind.parts[index(Part::kLeftForearm)];
+  const PartFrame& fp = posed.parts[index(Part::kLeftForearm)];
+  int checked = 0;
+  for (size_t v = 0; v < p.size(); ++v) {
+    if (mesh_->weight_parts[v][0] != index(Part::kLeftForearm) || mesh_->weights[v][0] < 0.999f) continue;
+    const Eigen::Vector3d local = fb.rotation.transpose() * (mesh_->positions[v].cast<double>() - fb.joint);
+    EXPECT_LT((p[v].cast<double>() - (fp.joint + fp.rotation * local)).norm(), 1e-4);
+    ++checked;
+  }
+  EXPECT_GT(checked, 50);
+  for (const Eigen::Vector3f& normal : n) ASSERT_NEAR(normal.norm(), 1.0f, 1e-3f);
+}
+
 TEST(BodyMesh, RejectsBadSpecs) {
   BodyMeshSpec spec;
   spec.cell = 0.5;

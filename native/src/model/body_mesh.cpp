@@ -232,7 +232,9 @@ BodyMesh build_body_mesh(const BodyShape& shape, const BodyMeshSpec& spec) {
     if ((b - a).cross(c - a).dot(n) < 0) std::swap(tri[1], tri[2]);
   }
 
-  // Skin weights: the same blend, wider, the four strongest parts.
+  // Skin weights: parts whose solid lies within `weight_blend` of the
+  // nearest one share the vertex, falling smoothly to exactly zero at that
+  // distance (so a limb's middle follows its own bone alone).
   mesh.weight_parts.resize(mesh.positions.size());
   mesh.weights.resize(mesh.positions.size());
   for (size_t v = 0; v < mesh.positions.size(); ++v) {
@@ -243,12 +245,13 @@ BodyMesh build_body_mesh(const BodyShape& shape, const BodyMeshSpec& spec) {
     double total = 0.0;
     Eigen::Vector4f w;
     for (int n = 0; n < 4; ++n) {
-      w[n] = static_cast<float>(std::exp(-(d[n].first - d[0].first) / spec.weight_blend));
+      const double falloff = std::max(0.0, 1.0 - (d[n].first - d[0].first) / spec.weight_blend);
+      w[n] = static_cast<float>(falloff * falloff);
       total += w[n];
     }
     for (int n = 0; n < 4; ++n) {
       w[n] /= static_cast<float>(total);
-      mesh.weight_parts[v][n] = w[n] > 1e-4f ? d[n].second : -1;
+      mesh.weight_parts[v][n] = w[n] > 0.0f ? d[n].second : -1;
       if (mesh.weight_parts[v][n] < 0) w[n] = 0.0f;
     }
     mesh.weights[v] = w / w.sum();
@@ -296,6 +299,34 @@ BodyMesh build_body_mesh(const BodyShape& shape, const BodyMeshSpec& spec) {
     }
   }
   return mesh;
+}
+
+void pose_body_mesh(const BodyShape& shape, const BodyMesh& mesh, const BodyPose& pose,
+                    std::vector<Eigen::Vector3f>& positions, std::vector<Eigen::Vector3f>& normals) {
+  const Kinematics bind = forward_kinematics(shape, mesh.bind_pose);
+  const Kinematics posed = forward_kinematics(shape, pose);
+  // Per part: x' = R_pose R_bind^T (x - j_bind) + j_pose.
+  std::array<Eigen::Matrix3f, kPartCount> rotation;
+  std::array<Eigen::Vector3f, kPartCount> offset;
+  for (int i = 0; i < kPartCount; ++i) {
+    const Eigen::Matrix3d R = posed.parts[i].rotation * bind.parts[i].rotation.transpose();
+    rotation[i] = R.cast<float>();
+    offset[i] = (posed.parts[i].joint - R * bind.parts[i].joint).cast<float>();
+  }
+  positions.resize(mesh.positions.size());
+  normals.resize(mesh.positions.size());
+  for (size_t v = 0; v < mesh.positions.size(); ++v) {
+    Eigen::Vector3f x = Eigen::Vector3f::Zero(), n = Eigen::Vector3f::Zero();
+    for (int k = 0; k < 4; ++k) {
+      const int p = mesh.weight_parts[v][k];
+      if (p < 0) continue;
+      const float w = mesh.weights[v][k];
+      x += w * (rotation[p] * mesh.positions[v] + offset[p]);
+      n += w * (rotation[p] * mesh.normals[v]);
+    }
+    positions[v] = x;
+    normals[v] = n.normalized();
+  }
 }
 
 }  // namespace kagemusha

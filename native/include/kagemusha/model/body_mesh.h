@@ -9,7 +9,8 @@
 // (angle around the bone, position along it).
 //
 // The mesh is built in a bind pose with the arms and legs apart (so the blend
-// never glues an arm to the torso); skinning maps it to any pose:
+// never glues an arm to the torso); skinning maps it to any pose (weights
+// blend only within a few centimetres of where parts meet):
 //   v' = sum_p w_p * T_p(pose) * T_p(bind)^-1 * v.
 #include <array>
 #include <vector>
@@ -23,7 +24,7 @@ namespace kagemusha {
 struct BodyMeshSpec {
   double cell = 0.012;         // grid spacing, metres (the surface's detail)
   double blend = 0.012;        // smooth-union width, metres
-  double weight_blend = 0.03;  // width of the skin-weight blend between parts, metres
+  double weight_blend = 0.04;  // width of the skin-weight blend between parts, metres
   int atlas_columns = 4;       // atlas tiles: columns x rows >= number of parts
   int atlas_rows = 4;
 };
@@ -50,5 +51,11 @@ double part_distance(const BodyShape& shape, Part p, const Eigen::Vector3d& loca
 Eigen::Vector4f atlas_tile(Part p, const BodyMeshSpec& spec = {});
 
 BodyMesh build_body_mesh(const BodyShape& shape, const BodyMeshSpec& spec = {});
+
+// The mesh's vertices and normals in `pose` (linear blend skinning from its
+// bind pose), in the pose's frame: what the tracker's pose of a frame looks
+// like as a surface (texturing projects these into the frame).
+void pose_body_mesh(const BodyShape& shape, const BodyMesh& mesh, const BodyPose& pose,
+                    std::vector<Eigen::Vector3f>& positions, std::vector<Eigen::Vector3f>& normals);
 
 }  // namespace kagemusha
