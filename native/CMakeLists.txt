@@ -26,6 +26,7 @@ add_library(kagemusha_core STATIC
   src/take/take.cpp
   src/take/take_io.cpp
   src/take/pose_json.cpp
+  src/take/mesh_io.cpp
   src/pipeline/silhouette_job.cpp
   src/pipeline/initial_pose_job.cpp
   src/pipeline/take_update.cpp

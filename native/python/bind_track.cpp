@@ -17,6 +17,7 @@
 #include "kagemusha/model/joint_fit.h"
 #include "kagemusha/pipeline/tracking_job.h"
 #include "kagemusha/take/pose_json.h"
+#include "kagemusha/take/mesh_io.h"
 #include "kagemusha/track/flow_tracker.h"
 #include "kagemusha/track/shape_refinement.h"
 
@@ -107,6 +108,46 @@ class PyTracker {
   FlowTracker tracker_;
 };
 
+py::dict mesh_dict(const BodyMesh& mesh) {
+  const auto rows = [](auto n, auto width) { return py::array_t<float>({static_cast<py::ssize_t>(n), static_cast<py::ssize_t>(width)}); };
+  py::array_t<float> positions = rows(mesh.positions.size(), 3), normals = rows(mesh.positions.size(), 3);
+  py::array_t<float> weights = rows(mesh.positions.size(), 4), uv = rows(mesh.triangles.size() * 3, 2);
+  py::array_t<int32_t> triangles({static_cast<py::ssize_t>(mesh.triangles.size()), py::ssize_t{3}});
+  py::array_t<int32_t> weight_parts({static_cast<py::ssize_t>(mesh.positions.size()), py::ssize_t{4}});
+  py::array_t<int32_t> triangle_part(static_cast<py::ssize_t>(mesh.triangles.size()));
+  auto P = positions.mutable_unchecked<2>(), N = normals.mutable_unchecked<2>(), W = weights.mutable_unchecked<2>();
+  auto U = uv.mutable_unchecked<2>();
+  auto T = triangles.mutable_unchecked<2>(), WP = weight_parts.mutable_unchecked<2>();
+  auto TP = triangle_part.mutable_unchecked<1>();
+  for (size_t v = 0; v < mesh.positions.size(); ++v)
+    for (int k = 0; k < 4; ++k) {
+      if (k < 3) {
+        P(v, k) = mesh.positions[v][k];
+        N(v, k) = mesh.normals[v][k];
+      }
+      W(v, k) = mesh.weights[v][k];
+      WP(v, k) = mesh.weight_parts[v][k];
+    }
+  for (size_t t = 0; t < mesh.triangles.size(); ++t) {
+    TP(t) = mesh.triangle_part[t];
+    for (int c = 0; c < 3; ++c) {
+      T(t, c) = mesh.triangles[t][c];
+      U(3 * t + c, 0) = mesh.corner_uv[t][c].x();
+      U(3 * t + c, 1) = mesh.corner_uv[t][c].y();
+    }
+  }
+  py::dict d;
+  d["positions"] = positions;
+  d["normals"] = normals;
+  d["triangles"] = triangles;
+  d["corner_uv"] = uv;
+  d["triangle_part"] = triangle_part;
+  d["weight_parts"] = weight_parts;
+  d["weights"] = weights;
+  d["bind_pose"] = json_to_python(pose_to_json(mesh.bind_pose));
+  return d;
+}
+
 }  // namespace
 
 void bind_track(py::module_& m) {
@@ -171,47 +212,37 @@ void bind_track(py::module_& m) {
           py::gil_scoped_release release;
           mesh = build_body_mesh(s, spec);
         }
-        const auto rows = [](auto n, auto width) { return py::array_t<float>({static_cast<py::ssize_t>(n), static_cast<py::ssize_t>(width)}); };
-        py::array_t<float> positions = rows(mesh.positions.size(), 3), normals = rows(mesh.positions.size(), 3);
-        py::array_t<float> weights = rows(mesh.positions.size(), 4), uv = rows(mesh.triangles.size() * 3, 2);
-        py::array_t<int32_t> triangles({static_cast<py::ssize_t>(mesh.triangles.size()), py::ssize_t{3}});
-        py::array_t<int32_t> weight_parts({static_cast<py::ssize_t>(mesh.positions.size()), py::ssize_t{4}});
-        py::array_t<int32_t> triangle_part(static_cast<py::ssize_t>(mesh.triangles.size()));
-        auto P = positions.mutable_unchecked<2>(), N = normals.mutable_unchecked<2>(), W = weights.mutable_unchecked<2>();
-        auto U = uv.mutable_unchecked<2>();
-        auto T = triangles.mutable_unchecked<2>(), WP = weight_parts.mutable_unchecked<2>();
-        auto TP = triangle_part.mutable_unchecked<1>();
-        for (size_t v = 0; v < mesh.positions.size(); ++v)
-          for (int k = 0; k < 4; ++k) {
-            if (k < 3) {
-              P(v, k) = mesh.positions[v][k];
-              N(v, k) = mesh.normals[v][k];
-            }
-            W(v, k) = mesh.weights[v][k];
-            WP(v, k) = mesh.weight_parts[v][k];
-          }
-        for (size_t t = 0; t < mesh.triangles.size(); ++t) {
-          TP(t) = mesh.triangle_part[t];
-          for (int c = 0; c < 3; ++c) {
-            T(t, c) = mesh.triangles[t][c];
-            U(3 * t + c, 0) = mesh.corner_uv[t][c].x();
-            U(3 * t + c, 1) = mesh.corner_uv[t][c].y();
-          }
-        }
-        py::dict d;
-        d["positions"] = positions;
-        d["normals"] = normals;
-        d["triangles"] = triangles;
-        d["corner_uv"] = uv;
-        d["triangle_part"] = triangle_part;
-        d["weight_parts"] = weight_parts;
-        d["weights"] = weights;
-        d["bind_pose"] = json_to_python(pose_to_json(mesh.bind_pose));
-        return d;
+        return mesh_dict(mesh);
       },
       py::arg("shape") = py::none(), py::arg("cell") = 0.012,
       "The body surface both halves share (bind pose, body frame): positions, normals, triangles, per-corner "
       "atlas UVs, per-triangle part, four skin weights per vertex.");
+  m.def(
+      "read_body_mesh", [](const std::filesystem::path& path) { return mesh_dict(read_body_mesh(path)); },
+      py::arg("path"), "A take's body mesh file (body_mesh.kgmesh), as build_body_mesh returns it.");
+  m.def(
+      "pose_body_mesh",
+      [](const std::filesystem::path& path, const py::object& shape, const py::object& pose) {
+        const BodyMesh mesh = read_body_mesh(path);
+        const BodyShape s = python::shape_arg(shape);
+        const BodyPose p = pose_from_json(python_to_json(pose), "pose");
+        std::vector<Eigen::Vector3f> positions, normals;
+        {
+          py::gil_scoped_release release;
+          pose_body_mesh(s, mesh, p, positions, normals);
+        }
+        py::array_t<float> P({static_cast<py::ssize_t>(positions.size()), py::ssize_t{3}});
+        py::array_t<float> N({static_cast<py::ssize_t>(positions.size()), py::ssize_t{3}});
+        auto pp = P.mutable_unchecked<2>(), nn = N.mutable_unchecked<2>();
+        for (size_t v = 0; v < positions.size(); ++v)
+          for (int k = 0; k < 3; ++k) {
+            pp(v, k) = positions[v][k];
+            nn(v, k) = normals[v][k];
+          }
+        return py::make_tuple(P, N);
+      },
+      py::arg("path"), py::arg("shape"), py::arg("pose"),
+      "The mesh skinned to a pose (the take's world frame when the pose is a take's): (positions, normals).");
   m.def("tracking_work_scale", &tracking_work_scale, py::arg("person_pixels"), py::arg("target_pixels") = 320.0);
   m.def(
       "track_take",

@@ -1,6 +1,8 @@
 // The body mesh both halves share: closed and crack-free, on the parts'
 // smooth union, skin weights that sum to one, UVs inside each part's tile.
 #include <algorithm>
+#include <filesystem>
+#include <fstream>
 #include <cmath>
 #include <map>
 #include <set>
@@ -8,6 +10,8 @@
 #include <gtest/gtest.h>
 
 #include "kagemusha/model/body_mesh.h"
+#include "kagemusha/take/mesh_io.h"
+#include "test_helpers.h"
 #include "kagemusha/util/errors.h"
 
 namespace kagemusha {
@@ -115,6 +119,32 @@ TEST_F(BodyMeshTest, SkinsToAnyPoseRigidlyWherePartsDoNotBlend) {
   }
   EXPECT_GT(checked, 50);
   for (const Eigen::Vector3f& normal : n) ASSERT_NEAR(normal.norm(), 1.0f, 1e-3f);
+}
+
+TEST_F(BodyMeshTest, FileRoundTripsAndRejectsDamage) {
+  testing::TempDir dir("mesh");
+  const auto path = dir.path() / kBodyMeshFile;
+  write_body_mesh(path, *mesh_);
+  const BodyMesh back = read_body_mesh(path);
+  ASSERT_EQ(back.positions.size(), mesh_->positions.size());
+  ASSERT_EQ(back.triangles.size(), mesh_->triangles.size());
+  for (size_t v = 0; v < back.positions.size(); v += 13) {
+    EXPECT_EQ(back.positions[v], mesh_->positions[v]);
+    EXPECT_EQ(back.weight_parts[v], mesh_->weight_parts[v]);
+  }
+  for (size_t t = 0; t < back.triangles.size(); t += 17) {
+    EXPECT_EQ(back.triangles[t], mesh_->triangles[t]);
+    EXPECT_EQ(back.corner_uv[t][2], mesh_->corner_uv[t][2]);
+  }
+  EXPECT_LT((back.bind_pose.joint_rotation[index(Part::kLeftUpperArm)] -
+             mesh_->bind_pose.joint_rotation[index(Part::kLeftUpperArm)]).norm(), 1e-12);
+  // Truncated and foreign files are clear errors.
+  const auto size = std::filesystem::file_size(path);
+  std::filesystem::resize_file(path, size / 2);
+  EXPECT_THROW(read_body_mesh(path), FormatError);
+  std::ofstream(path) << "not a mesh";
+  EXPECT_THROW(read_body_mesh(path), FormatError);
+  EXPECT_THROW(read_body_mesh(dir.path() / "missing.kgmesh"), FileError);
 }
 
 TEST(BodyMesh, RejectsBadSpecs) {

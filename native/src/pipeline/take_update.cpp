@@ -19,8 +19,12 @@ void copy_take_payload(const fs::path& from, const fs::path& staging) {
 
 }  // namespace
 
-void write_updated_take(const fs::path& source_dir, const fs::path& target_dir, const Take& take) {
-  write_take(target_dir, take, [&](const fs::path& staging) { copy_take_payload(source_dir, staging); });
+void write_updated_take(const fs::path& source_dir, const fs::path& target_dir, const Take& take,
+                        const std::function<void(const fs::path&)>& extra_payload) {
+  write_take(target_dir, take, [&](const fs::path& staging) {
+    copy_take_payload(source_dir, staging);
+    if (extra_payload) extra_payload(staging);
+  });
 }
 
 void add_flag(FrameQuality& q, const std::string& flag) {

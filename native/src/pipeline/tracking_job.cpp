@@ -11,6 +11,7 @@
 #include "kagemusha/initialise/initial_pose.h"
 #include "kagemusha/pipeline/take_update.h"
 #include "kagemusha/take/pose_json.h"
+#include "kagemusha/take/mesh_io.h"
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/track/shape_refinement.h"
 #include "kagemusha/util/errors.h"
@@ -312,6 +313,7 @@ nlohmann::json TrackingJobReport::to_json() const {
           {"seconds", seconds},
           {"seconds_decode", seconds_decode},
           {"seconds_track", seconds_track},
+          {"seconds_mesh", seconds_mesh},
           {"frames_per_second", frames_per_second},
           {"work_scale", work_scale},
           {"detections_used", detections_used},
@@ -388,17 +390,27 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
 
   smooth_segments(results, o.smoothing, segments);
   record_results(take, results, anchor, tracker, o, rep);
+  nlohmann::json body = take.body_model ? *take.body_model : shape_to_json(shape);
   if (o.refine_widths && rep.width_iou_after > 0) {
-    nlohmann::json body = shape_to_json(widths.shape());
-    if (take.body_model && take.body_model->contains("height_source")) body["height_source"] = take.body_model->at("height_source");
+    const nlohmann::json keep = body;
+    body = shape_to_json(widths.shape());
+    if (keep.contains("height_source")) body["height_source"] = keep.at("height_source");
     body["widths_source"] = "tracking";
-    take.body_model = body;
   }
+  // The surface both halves texture and deform, built once from the final shape.
+  report_progress(progress, 0.93, "building the body mesh");
+  const auto tm = Clock::now();
+  const BodyMesh mesh = build_body_mesh(widths.shape());
+  rep.seconds_mesh = seconds_since(tm);
+  body["mesh"] = {{"file", kBodyMeshFile}, {"format", "KGMMESH1"}, {"vertices", mesh.positions.size()},
+                  {"triangles", mesh.triangles.size()}};
+  take.body_model = body;
   rep.seconds = seconds_since(t0);
   rep.frames_per_second = rep.seconds > 0 ? rep.frames / rep.seconds : 0.0;
   replace_stage(take, tracking_stage(o, rep));
   report_progress(progress, 0.97, "writing the take");
-  write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take);
+  write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take,
+                     [&](const fs::path& staging) { write_body_mesh(staging / kBodyMeshFile, mesh); });
   report_progress(progress, 1.0, "tracking done");
   return rep;
 }

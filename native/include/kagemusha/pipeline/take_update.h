@@ -4,14 +4,17 @@
 // write_take's staging folder, so the old take stays intact until the new one
 // is whole - also when writing over the take itself.
 #include <filesystem>
+#include <functional>
 #include <string>
 
 #include "kagemusha/take/take.h"
 
 namespace kagemusha {
 
+// `extra_payload(staging)` may write further files of the new take.
 void write_updated_take(const std::filesystem::path& source_dir, const std::filesystem::path& target_dir,
-                        const Take& take);
+                        const Take& take,
+                        const std::function<void(const std::filesystem::path&)>& extra_payload = {});
 
 void add_flag(FrameQuality& quality, const std::string& flag);
 void remove_flag(FrameQuality& quality, const std::string& flag);

@@ -37,6 +37,7 @@ struct TrackingJobReport {
   double seconds = 0.0;
   double seconds_decode = 0.0;         // reading and scaling frames
   double seconds_track = 0.0;          // the tracker itself
+  double seconds_mesh = 0.0;           // building the body mesh (body_mesh.kgmesh) at the end
   double frames_per_second = 0.0;      // tracked frames over the whole stage
   double work_scale = 1.0;
   int detections_used = 0;             // frames whose initial pose passed the gate and pulled the track
