@@ -165,3 +165,17 @@ def test_capture_operator_in_blender(native, clip, blender_binary, tmp_path):
     assert result.returncode == 0 and "CAPTURE OK" in result.stdout, (result.stdout + result.stderr)[-4000:]
     manifest = native.read_take(take)
     assert len(manifest["frames"]) == 30 and manifest["stages"][-1]["name"] == "tracking"
+
+
+def test_import_take_as_double_in_blender(native, captured, blender_binary, tmp_path):
+    take, summary = captured
+    manifest = native.read_take(take)
+    assert manifest["body_model"]["mesh"]["vertices"] > 5000  # the tracking stage stored the body mesh
+    frame = manifest["frames"][30]["index"]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["BLENDER_USER_SCRIPTS"] = str(tmp_path / "scripts")
+    env["BLENDER_USER_CONFIG"] = str(tmp_path / "config")
+    script = os.path.join(REPO, "tests", "blender", "import_double.py")
+    result = subprocess.run([blender_binary, "-b", "--factory-startup", "--python-exit-code", "1", "--python", script,
+                             "--", take, str(frame)], capture_output=True, text=True, env=env, timeout=600)
+    assert result.returncode == 0 and "IMPORT OK" in result.stdout, (result.stdout + result.stderr)[-4000:]

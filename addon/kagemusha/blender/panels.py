@@ -60,6 +60,7 @@ class KAGEMUSHA_PT_capture(_KagemushaSidebar, bpy.types.Panel):
         layout.prop(settings, "smoothing")
         layout.prop(settings, "take_dir")
         layout.operator("kagemusha.capture", icon="RENDER_ANIMATION")
+        layout.operator("kagemusha.import_take", icon="OUTLINER_OB_ARMATURE")
 
 
 class KAGEMUSHA_PT_initial_pose(_KagemushaSidebar, bpy.types.Panel):

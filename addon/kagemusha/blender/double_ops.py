@@ -1,0 +1,125 @@
+"""Import a take as the digital double: armature with the take's motion, the
+take's body mesh skinned to it (vertex groups per part, ready for cloth
+collision), a material, and the source camera with the video behind it.
+
+The data work is in core.double (no bpy); this module only makes Blender
+objects from it. Undo-safe (one undo step), progress on the window's cursor.
+"""
+import time
+
+import bpy
+import numpy as np
+
+from ..core import double
+from .initial_pose_ops import ARMATURE_NAME, _bone_axes, _native_and_take, build_armature, build_source_camera
+
+MESH_NAME = "KagemushaDouble"
+ACTION_NAME = "KagemushaMotion"
+MATERIAL_NAME = "KagemushaSkin"
+
+
+def build_mesh(context, native, take, manifest, armature):
+    positions, normals, mesh = double.rest_mesh(native, take, manifest)
+    old = bpy.data.objects.get(MESH_NAME)
+    if old is not None:
+        bpy.data.objects.remove(old, do_unlink=True)
+    data = bpy.data.meshes.new(MESH_NAME)
+    data.from_pydata(positions.tolist(), [], mesh["triangles"].tolist())
+    uv = data.uv_layers.new(name="atlas")
+    uv.data.foreach_set("uv", np.asarray(mesh["corner_uv"], np.float32).ravel())
+    data.polygons.foreach_set("use_smooth", np.ones(len(data.polygons), bool))
+    data.update()
+    obj = bpy.data.objects.new(MESH_NAME, data)
+    context.scene.collection.objects.link(obj)
+    obj.parent = armature
+    names = [b.name for b in armature.data.bones]
+    part_names = _part_order(native)
+    for name, (indices, weights) in double.vertex_groups(mesh, part_names).items():
+        group = obj.vertex_groups.new(name=name)
+        for index, weight in zip(indices.tolist(), weights.tolist()):
+            group.add([index], weight, "REPLACE")
+    modifier = obj.modifiers.new("Armature", "ARMATURE")
+    modifier.object = armature
+    obj.data.materials.append(_skin_material())
+    assert set(part_names) <= set(names), "armature bones and mesh parts differ"
+    return obj
+
+
+def _part_order(native):
+    """Part names in the model's index order (the mesh's weight_parts refer to it)."""
+    return [bone["name"] for bone in native.body_rest_bones(None)]
+
+
+def _skin_material():
+    material = bpy.data.materials.get(MATERIAL_NAME) or bpy.data.materials.new(MATERIAL_NAME)
+    material.use_nodes = True
+    bsdf = material.node_tree.nodes.get("Principled BSDF")
+    if bsdf is not None:
+        bsdf.inputs["Base Color"].default_value = (0.72, 0.55, 0.45, 1.0)
+    return material
+
+
+def build_action(armature, manifest):
+    keys, locations = double.motion_keys(manifest, _bone_axes(armature), np.array(armature.data.bones["torso"].head_local))
+    armature.animation_data_create()
+    old = bpy.data.actions.get(ACTION_NAME)
+    if old is not None:
+        bpy.data.actions.remove(old)
+    action = bpy.data.actions.new(ACTION_NAME)
+    for name, (frames, quaternions) in keys.items():
+        path = f'pose.bones["{name}"].rotation_quaternion'
+        for axis in range(4):
+            _fcurve(action, path, axis, name, frames, quaternions[:, axis])
+    if len(locations):
+        frames = keys["torso"][0]
+        for axis in range(3):
+            _fcurve(action, 'pose.bones["torso"].location', axis, "torso", frames, locations[:, axis])
+    armature.animation_data.action = action
+    return action, keys["torso"][0]
+
+
+def _fcurve(action, path, index, group, frames, values):
+    curve = action.fcurves.new(path, index=index, action_group=group)
+    curve.keyframe_points.add(len(frames))
+    curve.keyframe_points.foreach_set("co", np.column_stack([frames, values]).astype(np.float32).ravel())
+    for point in curve.keyframe_points:
+        point.interpolation = "LINEAR"
+    curve.update()
+
+
+class KAGEMUSHA_OT_import_take(bpy.types.Operator):
+    bl_idname = "kagemusha.import_take"
+    bl_label = "Import Take as Double"
+    bl_description = ("Import the take: armature with its tracked motion, the body mesh skinned to it, "
+                      "a material, and the source camera with the video behind it")
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        started = time.monotonic()
+        native, take, manifest = _native_and_take(self, context)
+        if manifest is None:
+            return {"CANCELLED"}
+        wm = context.window_manager
+        wm.progress_begin(0, 4)
+        try:
+            armature = build_armature(context, native, manifest)
+            wm.progress_update(1)
+            mesh = build_mesh(context, native, take, manifest, armature)
+            wm.progress_update(2)
+            action, frames = build_action(armature, manifest)
+            wm.progress_update(3)
+            build_source_camera(context, manifest)
+        except (ValueError, native.Error) as exc:
+            self.report({"ERROR"}, f"Kagemusha: {exc}")
+            return {"CANCELLED"}
+        finally:
+            wm.progress_end()
+        scene = context.scene
+        if len(frames):
+            scene.frame_start, scene.frame_end = int(frames.min()), int(frames.max())
+        self.report({"INFO"}, "Kagemusha: imported %s: %d vertices, %d posed frames in %.1f s"
+                    % (ARMATURE_NAME, len(mesh.data.vertices), len(frames), time.monotonic() - started))
+        return {"FINISHED"}
+
+
+CLASSES = (KAGEMUSHA_OT_import_take,)
