@@ -18,7 +18,7 @@ option(KAGEMUSHA_WERROR "Treat compiler warnings as errors" ON)
 # not whatever python3 comes first on PATH (pyenv, conda...).
 set(KAGEMUSHA_PYTHON "/usr/bin/python3" CACHE FILEPATH "Python the module is built for")
 
-find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs videoio objdetect calib3d video dnn)
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs videoio objdetect calib3d video dnn photo)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(OpenEXR REQUIRED)

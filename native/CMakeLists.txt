@@ -32,8 +32,10 @@ add_library(kagemusha_core STATIC
   src/pipeline/take_update.cpp
   src/pipeline/floor.cpp
   src/pipeline/tracking_job.cpp
+  src/pipeline/texture_job.cpp
   src/track/flow_tracker.cpp
   src/track/shape_refinement.cpp
+  src/texture/texture_atlas.cpp
   src/model/body_model.cpp
   src/model/joint_fit.cpp
   src/model/body_mesh.cpp

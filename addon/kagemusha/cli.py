@@ -145,6 +145,15 @@ def cmd_capture(args):
     return 0
 
 
+def cmd_texture(args):
+    native = _native()
+    report = native.texture_take(os.path.abspath(args.take), output=os.path.abspath(args.output) if args.output else "",
+                                 size=args.size, stride=args.stride, hold_out_every=args.hold_out_every,
+                                 progress=ProgressLine(not args.quiet))
+    print(json.dumps({"take": os.path.abspath(args.output or args.take), **report}, indent=1))
+    return 0
+
+
 def cmd_export(args):
     from kagemusha.core import export
 
@@ -290,7 +299,7 @@ def build_parser():
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=cmd_track)
 
-    p = verbs.add_parser("capture", help="video -> take in one go: silhouettes, initial pose, tracking")
+    p = verbs.add_parser("capture", help="video -> take in one go: silhouettes, initial pose, tracking, texture")
     p.add_argument("video")
     p.add_argument("-o", "--output", required=True, metavar="TAKE", help="take folder to write (replaced atomically)")
     p.add_argument("--calib", metavar="FILE", help="calibration JSON ({cameras: [...]}); poses then come in its world")
@@ -305,6 +314,16 @@ def build_parser():
     _add_track_arguments(p)
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=cmd_capture)
+
+    p = verbs.add_parser("texture", help="gather the body mesh's texture atlas from a tracked take")
+    p.add_argument("take")
+    p.add_argument("-o", "--output", help="write a new take here instead of replacing TAKE")
+    p.add_argument("--size", type=int, default=1024, help="atlas size in texels (default 1024)")
+    p.add_argument("--stride", type=int, default=1, help="every Nth tracked frame")
+    p.add_argument("--hold-out-every", type=int, default=0, metavar="N",
+                   help="leave every Nth tracked frame out (to check the double against them)")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(run=cmd_texture)
 
     p = verbs.add_parser("export", help="write a take's tracked motion to other formats")
     p.add_argument("take")

@@ -15,6 +15,7 @@
 #include "kagemusha/initialise/initial_pose.h"
 #include "kagemusha/model/body_mesh.h"
 #include "kagemusha/model/joint_fit.h"
+#include "kagemusha/pipeline/texture_job.h"
 #include "kagemusha/pipeline/tracking_job.h"
 #include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/mesh_io.h"
@@ -243,6 +244,27 @@ void bind_track(py::module_& m) {
       },
       py::arg("path"), py::arg("shape"), py::arg("pose"),
       "The mesh skinned to a pose (the take's world frame when the pose is a take's): (positions, normals).");
+  m.def(
+      "texture_take",
+      [](const std::filesystem::path& take, const std::string& output, int size, int stride, int hold_out_every,
+         const python::PythonProgress& progress) {
+        TextureJobOptions o;
+        o.take = take;
+        o.output_take = output;
+        o.texture.size = size;
+        o.stride = stride;
+        o.hold_out_every = hold_out_every;
+        const ProgressCallback callback = python::python_progress(progress);
+        TextureJobReport r;
+        {
+          py::gil_scoped_release release;
+          r = run_texture_job(o, callback);
+        }
+        return json_to_python(r.to_json());
+      },
+      py::arg("take"), py::arg("output") = "", py::arg("size") = 1024, py::arg("stride") = 1,
+      py::arg("hold_out_every") = 0, py::arg("progress") = nullptr,
+      "Gather the body mesh's texture atlas from a tracked take (texture.exr/.png, texture_confidence.png).");
   m.def("tracking_work_scale", &tracking_work_scale, py::arg("person_pixels"), py::arg("target_pixels") = 320.0);
   m.def(
       "track_take",

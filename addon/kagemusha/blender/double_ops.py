@@ -40,7 +40,7 @@ def build_mesh(context, native, take, manifest, armature):
             group.add([index], weight, "REPLACE")
     modifier = obj.modifiers.new("Armature", "ARMATURE")
     modifier.object = armature
-    obj.data.materials.append(_skin_material())
+    obj.data.materials.append(_skin_material(double.texture_path(take, manifest)))
     assert set(part_names) <= set(names), "armature bones and mesh parts differ"
     return obj
 
@@ -50,12 +50,22 @@ def _part_order(native):
     return [bone["name"] for bone in native.body_rest_bones(None)]
 
 
-def _skin_material():
+def _skin_material(texture_path=None):
+    """The double's material: the take's baked atlas when it has one, else a plain skin tone."""
     material = bpy.data.materials.get(MATERIAL_NAME) or bpy.data.materials.new(MATERIAL_NAME)
     material.use_nodes = True
-    bsdf = material.node_tree.nodes.get("Principled BSDF")
-    if bsdf is not None:
-        bsdf.inputs["Base Color"].default_value = (0.72, 0.55, 0.45, 1.0)
+    nodes = material.node_tree.nodes
+    bsdf = nodes.get("Principled BSDF")
+    if bsdf is None:
+        return material
+    bsdf.inputs["Base Color"].default_value = (0.72, 0.55, 0.45, 1.0)
+    if texture_path:
+        node = nodes.get("KagemushaAtlas") or nodes.new("ShaderNodeTexImage")
+        node.name = "KagemushaAtlas"
+        node.image = bpy.data.images.load(texture_path, check_existing=True)
+        node.interpolation = "Linear"
+        material.node_tree.links.new(node.outputs["Color"], bsdf.inputs["Base Color"])
+        bsdf.inputs["Roughness"].default_value = 0.8
     return material
 
 

@@ -1,4 +1,4 @@
-"""One video in, one tracked take out: silhouettes -> initial pose -> tracking.
+"""One video in, one tracked, textured take out: silhouettes -> initial pose -> tracking -> texture.
 
 Plain Python over the native module (no bpy), shared by `./kagemusha capture`
 and the Blender operator. The take is assembled in a staging folder beside the
@@ -11,7 +11,7 @@ import shutil
 import tempfile
 
 # Share of the whole capture each stage takes, for one progress bar.
-STAGES = (("silhouettes", 0.0, 0.55), ("initial pose", 0.55, 0.75), ("tracking", 0.75, 1.0))
+STAGES = (("silhouettes", 0.0, 0.5), ("initial pose", 0.5, 0.7), ("tracking", 0.7, 0.9), ("texture", 0.9, 1.0))
 
 
 def _stage_progress(progress, index):
@@ -42,11 +42,11 @@ def _replace_folder(staging, target):
         shutil.rmtree(old, ignore_errors=True)
 
 
-def capture(native, video, output, silhouettes=None, init=None, track=None, progress=None):
-    """Run the three stages; returns {"take", "silhouettes", "initial_pose", "tracking"} reports.
+def capture(native, video, output, silhouettes=None, init=None, track=None, texture=None, progress=None):
+    """Run the four stages; returns {"take", "silhouettes", "initial_pose", "tracking", "texture"} reports.
 
     `silhouettes`, `init`, `track`: keyword arguments for native.extract_silhouettes,
-    native.estimate_take_initial_pose and native.track_take.
+    native.estimate_take_initial_pose, native.track_take and native.texture_take.
     """
     output = os.path.abspath(output)
     parent = os.path.dirname(output)
@@ -60,6 +60,7 @@ def capture(native, video, output, silhouettes=None, init=None, track=None, prog
         reports["initial_pose"] = native.estimate_take_initial_pose(staging, progress=_stage_progress(progress, 1),
                                                                     **(init or {}))
         reports["tracking"] = native.track_take(staging, progress=_stage_progress(progress, 2), **(track or {}))
+        reports["texture"] = native.texture_take(staging, progress=_stage_progress(progress, 3), **(texture or {}))
         _replace_folder(staging, output)
         return reports
     finally:

@@ -27,6 +27,15 @@ def mesh_path(take_dir, manifest):
     return path
 
 
+def texture_path(take_dir, manifest):
+    """The take's baked atlas (sRGB PNG, what Blender shows as it is), or None before the texture stage."""
+    texture = (manifest.get("body_model") or {}).get("texture")
+    if not texture:
+        return None
+    path = os.path.join(take_dir, texture["png"])
+    return path if os.path.isfile(path) else None
+
+
 def rest_mesh(native, take_dir, manifest):
     """Vertices and normals at the armature's rest, in the Blender rest frame, plus the mesh arrays."""
     path = mesh_path(take_dir, manifest)

@@ -1,0 +1,36 @@
+#pragma once
+// The texture stage over a tracked take: the body mesh posed by every tracked
+// frame gathers its atlas from the video (texture/texture_atlas), unseen
+// texels are filled, and the take gains texture.exr (linear, half float),
+// texture.png (sRGB preview) and texture_confidence.png.
+#include <filesystem>
+
+#include <nlohmann/json.hpp>
+
+#include "kagemusha/pipeline/progress.h"
+#include "kagemusha/texture/texture_atlas.h"
+
+namespace kagemusha {
+
+struct TextureJobOptions {
+  std::filesystem::path take;
+  std::filesystem::path output_take;  // "" = replace the input take
+  TextureSettings texture;
+  int stride = 1;                     // every Nth tracked frame
+  int hold_out_every = 0;             // > 0: leave every Nth tracked frame out (for checking)
+};
+
+struct TextureJobReport {
+  int frames_used = 0;
+  double seen_share = 0.0;            // chart texels seen in at least one frame
+  double seconds = 0.0;
+  nlohmann::json to_json() const;
+};
+
+TextureJobReport run_texture_job(const TextureJobOptions& options, const ProgressCallback& progress);
+
+// EXR through OpenEXR itself (OpenCV's EXR writer is off by default): linear
+// RGB from a BGR float image, written atomically.
+void write_texture_exr(const std::filesystem::path& path, const cv::Mat& bgr_linear);
+
+}  // namespace kagemusha

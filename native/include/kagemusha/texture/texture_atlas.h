@@ -1,0 +1,53 @@
+#pragma once
+// Claim 1's textures: every texel of the body mesh's atlas (docs/body-mesh.md)
+// gathers the colour it shows in the frames where it is visible, weighted by
+// how squarely the surface faces the camera there, and keeps the weight as
+// its confidence. Texels never seen are filled afterwards (fill_unseen):
+// first from the body's symmetry (left and right limbs share a chart layout),
+// then from their neighbours (inpainting within each part's tile), so no seam
+// shows where charts meet.
+#include <vector>
+
+#include <opencv2/core.hpp>
+
+#include "kagemusha/acquire/camera.h"
+#include "kagemusha/model/body_mesh.h"
+
+namespace kagemusha {
+
+struct TextureSettings {
+  int size = 1024;             // atlas width = height, texels
+  double min_facing = 0.25;    // cos of the steepest view accepted
+  double depth_tolerance = 0.02;  // metres behind the nearest surface still counted as seen
+};
+
+class TextureAccumulator {
+ public:
+  TextureAccumulator(const BodyMesh& mesh, const TextureSettings& settings = {});
+
+  // One frame: the mesh posed in the camera's frame (pose_body_mesh with a
+  // camera-frame pose), the frame (BGR 8-bit), its person mask (0/255, may
+  // be empty) and the camera (its own frame: R = I, t = 0).
+  void add_frame(const std::vector<Eigen::Vector3f>& positions, const std::vector<Eigen::Vector3f>& normals,
+                 const cv::Mat& image, const cv::Mat& mask, const CameraModel& camera);
+
+  cv::Mat colour() const;      // CV_32FC3, BGR in 0..1 (the frames' encoding); black where unseen
+  cv::Mat confidence() const;  // CV_32F, the summed weights (0: never seen)
+  cv::Mat chart_mask() const;  // CV_8U, 255 where a texel belongs to some triangle
+  int frames() const { return frames_; }
+
+ private:
+  const BodyMesh& mesh_;
+  TextureSettings settings_;
+  cv::Mat triangle_of_texel_;  // CV_32S, -1 outside every chart
+  cv::Mat barycentric_;        // CV_32FC3
+  cv::Mat sum_colour_, sum_weight_;
+  int frames_ = 0;
+};
+
+// Fill texels never seen: mirrored from the left/right twin part's tile where
+// that was seen, then inpainted within each tile; returns the filled colour.
+cv::Mat fill_unseen(const cv::Mat& colour, const cv::Mat& confidence, const cv::Mat& chart_mask,
+                    const BodyMeshSpec& spec = {});
+
+}  // namespace kagemusha

@@ -1,0 +1,214 @@
+#include "kagemusha/texture/texture_atlas.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include <opencv2/imgproc.hpp>
+#include <opencv2/photo.hpp>
+
+#include "kagemusha/util/errors.h"
+
+namespace kagemusha {
+namespace {
+
+// Barycentric coordinates of p in triangle (a, b, c); false if degenerate.
+bool barycentric(const Eigen::Vector2f& p, const Eigen::Vector2f& a, const Eigen::Vector2f& b, const Eigen::Vector2f& c,
+                 Eigen::Vector3f& out) {
+  const Eigen::Vector2f v0 = b - a, v1 = c - a, v2 = p - a;
+  const float d = v0.x() * v1.y() - v1.x() * v0.y();
+  if (std::abs(d) < 1e-12f) return false;
+  const float l1 = (v2.x() * v1.y() - v1.x() * v2.y()) / d;
+  const float l2 = (v0.x() * v2.y() - v2.x() * v0.y()) / d;
+  out = {1.0f - l1 - l2, l1, l2};
+  return true;
+}
+
+// Nearest surface depth per pixel of the posed mesh (camera z), for visibility.
+cv::Mat depth_buffer(const std::vector<Eigen::Vector2f>& pixels, const std::vector<float>& depths,
+                     const std::vector<Eigen::Vector3i>& triangles, cv::Size size) {
+  cv::Mat depth(size, CV_32F, cv::Scalar(std::numeric_limits<float>::infinity()));
+  for (const Eigen::Vector3i& t : triangles) {
+    const Eigen::Vector2f &a = pixels[t[0]], &b = pixels[t[1]], &c = pixels[t[2]];
+    if (!(depths[t[0]] > 0 && depths[t[1]] > 0 && depths[t[2]] > 0)) continue;
+    const int x0 = std::max(0, static_cast<int>(std::floor(std::min({a.x(), b.x(), c.x()}))));
+    const int x1 = std::min(size.width - 1, static_cast<int>(std::ceil(std::max({a.x(), b.x(), c.x()}))));
+    const int y0 = std::max(0, static_cast<int>(std::floor(std::min({a.y(), b.y(), c.y()}))));
+    const int y1 = std::min(size.height - 1, static_cast<int>(std::ceil(std::max({a.y(), b.y(), c.y()}))));
+    for (int y = y0; y <= y1; ++y)
+      for (int x = x0; x <= x1; ++x) {
+        Eigen::Vector3f l;
+        if (!barycentric({static_cast<float>(x), static_cast<float>(y)}, a, b, c, l)) continue;
+        if (l.minCoeff() < -1e-4f) continue;
+        const float z = l[0] * depths[t[0]] + l[1] * depths[t[1]] + l[2] * depths[t[2]];
+        float& d = depth.at<float>(y, x);
+        d = std::min(d, z);
+      }
+  }
+  return depth;
+}
+
+cv::Vec3f sample_bgr(const cv::Mat& image, float x, float y) {
+  const int x0 = static_cast<int>(x), y0 = static_cast<int>(y);
+  const float ax = x - x0, ay = y - y0;
+  const cv::Vec3b p00 = image.at<cv::Vec3b>(y0, x0), p01 = image.at<cv::Vec3b>(y0, x0 + 1);
+  const cv::Vec3b p10 = image.at<cv::Vec3b>(y0 + 1, x0), p11 = image.at<cv::Vec3b>(y0 + 1, x0 + 1);
+  cv::Vec3f out;
+  for (int k = 0; k < 3; ++k)
+    out[k] = ((1 - ay) * ((1 - ax) * p00[k] + ax * p01[k]) + ay * ((1 - ax) * p10[k] + ax * p11[k])) / 255.0f;
+  return out;
+}
+
+}  // namespace
+
+TextureAccumulator::TextureAccumulator(const BodyMesh& mesh, const TextureSettings& settings)
+    : mesh_(mesh), settings_(settings) {
+  if (settings.size < 64 || settings.size > 8192) throw InputError("texture: the atlas size must be 64 to 8192 texels");
+  const int n = settings.size;
+  triangle_of_texel_ = cv::Mat(n, n, CV_32S, cv::Scalar(-1));
+  barycentric_ = cv::Mat(n, n, CV_32FC3, cv::Scalar::all(0));
+  // Texel centres (x + 0.5, y + 0.5); UV v runs up, image rows down.
+  for (size_t t = 0; t < mesh.triangles.size(); ++t) {
+    std::array<Eigen::Vector2f, 3> uv;
+    for (int c = 0; c < 3; ++c) uv[c] = {mesh.corner_uv[t][c].x() * n - 0.5f, (1.0f - mesh.corner_uv[t][c].y()) * n - 0.5f};
+    const int x0 = std::max(0, static_cast<int>(std::floor(std::min({uv[0].x(), uv[1].x(), uv[2].x()}))));
+    const int x1 = std::min(n - 1, static_cast<int>(std::ceil(std::max({uv[0].x(), uv[1].x(), uv[2].x()}))));
+    const int y0 = std::max(0, static_cast<int>(std::floor(std::min({uv[0].y(), uv[1].y(), uv[2].y()}))));
+    const int y1 = std::min(n - 1, static_cast<int>(std::ceil(std::max({uv[0].y(), uv[1].y(), uv[2].y()}))));
+    for (int y = y0; y <= y1; ++y)
+      for (int x = x0; x <= x1; ++x) {
+        Eigen::Vector3f l;
+        if (!barycentric({static_cast<float>(x), static_cast<float>(y)}, uv[0], uv[1], uv[2], l)) continue;
+        if (l.minCoeff() < -1e-4f) continue;
+        triangle_of_texel_.at<int>(y, x) = static_cast<int>(t);
+        barycentric_.at<cv::Vec3f>(y, x) = {l[0], l[1], l[2]};
+      }
+  }
+  sum_colour_ = cv::Mat(n, n, CV_32FC3, cv::Scalar::all(0));
+  sum_weight_ = cv::Mat(n, n, CV_32F, cv::Scalar(0));
+}
+
+void TextureAccumulator::add_frame(const std::vector<Eigen::Vector3f>& positions,
+                                   const std::vector<Eigen::Vector3f>& normals, const cv::Mat& image,
+                                   const cv::Mat& mask, const CameraModel& camera) {
+  if (positions.size() != mesh_.positions.size() || normals.size() != positions.size())
+    throw InputError("texture: the posed mesh does not match the body mesh");
+  if (image.empty() || image.type() != CV_8UC3) throw InputError("texture: frames must be 8-bit BGR");
+  std::vector<Eigen::Vector2f> pixels(positions.size());
+  std::vector<float> depths(positions.size());
+  for (size_t v = 0; v < positions.size(); ++v) {
+    depths[v] = positions[v].z();
+    pixels[v] = depths[v] > 0.05f ? camera.project_camera_point(positions[v].cast<double>()).cast<float>()
+                                  : Eigen::Vector2f(-1e6f, -1e6f);
+  }
+  const cv::Mat depth = depth_buffer(pixels, depths, mesh_.triangles, image.size());
+  const int n = settings_.size;
+  for (int y = 0; y < n; ++y)
+    for (int x = 0; x < n; ++x) {
+      const int t = triangle_of_texel_.at<int>(y, x);
+      if (t < 0) continue;
+      const cv::Vec3f l = barycentric_.at<cv::Vec3f>(y, x);
+      const Eigen::Vector3i& tri = mesh_.triangles[static_cast<size_t>(t)];
+      Eigen::Vector3f X = Eigen::Vector3f::Zero(), N = Eigen::Vector3f::Zero();
+      for (int c = 0; c < 3; ++c) {
+        X += l[c] * positions[tri[c]];
+        N += l[c] * normals[tri[c]];
+      }
+      if (X.z() <= 0.05f) continue;
+      const float facing = -N.normalized().dot(X.normalized());
+      if (facing < settings_.min_facing) continue;
+      const Eigen::Vector2f p = camera.project_camera_point(X.cast<double>()).cast<float>();
+      if (!(p.x() >= 0 && p.y() >= 0 && p.x() < image.cols - 1 && p.y() < image.rows - 1)) continue;
+      const int px = static_cast<int>(std::lround(p.x())), py = static_cast<int>(std::lround(p.y()));
+      if (X.z() > depth.at<float>(py, px) + settings_.depth_tolerance) continue;  // hidden by a nearer surface
+      if (!mask.empty() && mask.at<uint8_t>(py, px) == 0) continue;              // off the person
+      const float w = facing * facing;
+      sum_colour_.at<cv::Vec3f>(y, x) += w * sample_bgr(image, p.x(), p.y());
+      sum_weight_.at<float>(y, x) += w;
+    }
+  ++frames_;
+}
+
+cv::Mat TextureAccumulator::colour() const {
+  cv::Mat out(sum_colour_.size(), CV_32FC3, cv::Scalar::all(0));
+  for (int y = 0; y < out.rows; ++y)
+    for (int x = 0; x < out.cols; ++x) {
+      const float w = sum_weight_.at<float>(y, x);
+      if (w > 0) out.at<cv::Vec3f>(y, x) = sum_colour_.at<cv::Vec3f>(y, x) / w;
+    }
+  return out;
+}
+
+cv::Mat TextureAccumulator::confidence() const { return sum_weight_.clone(); }
+
+cv::Mat TextureAccumulator::chart_mask() const {
+  cv::Mat m;
+  cv::compare(triangle_of_texel_, -1, m, cv::CMP_GT);
+  return m;
+}
+
+cv::Mat fill_unseen(const cv::Mat& colour, const cv::Mat& confidence, const cv::Mat& chart_mask,
+                    const BodyMeshSpec& spec) {
+  const int n = colour.rows;
+  cv::Mat out = colour.clone();
+  cv::Mat known;
+  cv::compare(confidence, 0.0, known, cv::CMP_GT);
+  // Tile-local chart coordinates of a texel, and back (build_body_mesh's layout).
+  const auto chart_u = [](double s) { return std::fmod(std::max(0.0, (s - 0.04) / 0.92 * 1.15), 1.0); };
+  const auto tile_s = [](double u) { return 0.04 + 0.92 * (u / 1.15); };
+  for (int i = 0; i < kPartCount; ++i) {
+    const Part p = static_cast<Part>(i);
+    const Eigen::Vector4f tile = atlas_tile(p, spec), twin = atlas_tile(mirror_of(p), spec);
+    const int tx0 = static_cast<int>(tile[0] * n), tw = static_cast<int>(tile[2] * n);
+    const int ty0 = static_cast<int>((1.0f - tile[1] - tile[3]) * n), th = static_cast<int>(tile[3] * n);
+    const int mx0 = static_cast<int>(twin[0] * n), my0 = static_cast<int>((1.0f - twin[1] - twin[3]) * n);
+    for (int y = ty0; y < ty0 + th; ++y)
+      for (int x = tx0; x < tx0 + tw; ++x) {
+        if (!chart_mask.at<uint8_t>(y, x) || known.at<uint8_t>(y, x)) continue;
+        const double s = (x + 0.5 - tx0) / tw, u = chart_u(s);
+        // (1) The left/right twin seen at the mirrored angle (x -> -x: u -> 1.5 - u),
+        // (2) this part's own other side (the patent's point symmetry about the axis: u -> u + 0.5).
+        struct Source {
+          bool use;
+          int x0, y0;
+          double u;
+        };
+        const std::array<Source, 2> sources = {Source{mirror_of(p) != p, mx0, my0, std::fmod(1.5 - u, 1.0)},
+                                               Source{true, tx0, ty0, std::fmod(u + 0.5, 1.0)}};
+        for (const Source& src : sources) {
+          if (!src.use) continue;
+          const int sx = src.x0 + static_cast<int>(tile_s(src.u) * tw), sy = src.y0 + (y - ty0);
+          if (sx < 0 || sx >= n || sy < 0 || sy >= n || !known.at<uint8_t>(sy, sx)) continue;
+          out.at<cv::Vec3f>(y, x) = colour.at<cv::Vec3f>(sy, sx);
+          break;
+        }
+      }
+  }
+  // (3) Everything still empty - unseen texels and the gutters between charts - from its
+  // neighbours, tile by tile so no colour bleeds from one part into another.
+  cv::Mat any(n, n, CV_8U, cv::Scalar(0));
+  for (int y = 0; y < n; ++y)
+    for (int x = 0; x < n; ++x) {
+      const cv::Vec3f c = out.at<cv::Vec3f>(y, x);
+      any.at<uint8_t>(y, x) = (known.at<uint8_t>(y, x) || c[0] + c[1] + c[2] > 0) ? 255 : 0;
+    }
+  cv::Mat bgr8;
+  out.convertTo(bgr8, CV_8UC3, 255.0);
+  for (int i = 0; i < kPartCount; ++i) {
+    const Eigen::Vector4f tile = atlas_tile(static_cast<Part>(i), spec);
+    const cv::Rect r(static_cast<int>(tile[0] * n), static_cast<int>((1.0f - tile[1] - tile[3]) * n),
+                     static_cast<int>(tile[2] * n), static_cast<int>(tile[3] * n));
+    cv::Mat hole;
+    cv::bitwise_not(any(r), hole);
+    const int holes = cv::countNonZero(hole);
+    if (holes == 0 || holes == static_cast<int>(hole.total())) continue;
+    cv::Mat patch;
+    cv::inpaint(bgr8(r), hole, patch, 3, cv::INPAINT_TELEA);
+    cv::Mat patch_f;
+    patch.convertTo(patch_f, CV_32FC3, 1.0 / 255.0);
+    patch_f.copyTo(out(r), hole);
+  }
+  return out;
+}
+
+}  // namespace kagemusha
