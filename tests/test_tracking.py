@@ -64,14 +64,14 @@ def test_capture_tracks_every_frame_and_reports_it(native, captured, clip):
     take, summary = captured
     manifest = native.read_take(take)
     assert native.validate_take(take) == []
-    assert [s["name"] for s in manifest["stages"]] == ["silhouettes", "initial_pose", "tracking"]
+    assert [s["name"] for s in manifest["stages"]] == ["silhouettes", "initial_pose", "tracking", "texture"]
     posed = [f for f in manifest["frames"] if f.get("pose")]
     assert len(posed) == len(manifest["frames"]) == 60
     assert all(f["pose"]["source"] == "flow" and 0.0 <= f["pose"]["confidence"] <= 1.0 for f in posed)
     assert all("initial" in f["pose"] for f in posed)  # the initial pose is kept beside the tracked one
     tracking = summary["tracking"]
     assert tracking["tracked_frames"] == 60 and tracking["anchor_frame"] is not None
-    assert set(summary["stage_seconds"]) == {"silhouettes", "initial_pose", "tracking"}
+    assert set(summary["stage_seconds"]) == {"silhouettes", "initial_pose", "tracking", "texture"}
     assert manifest["body_model"]["widths_source"] == "tracking"
 
 
@@ -164,7 +164,7 @@ def test_capture_operator_in_blender(native, clip, blender_binary, tmp_path):
                             capture_output=True, text=True, env=env, timeout=600)
     assert result.returncode == 0 and "CAPTURE OK" in result.stdout, (result.stdout + result.stderr)[-4000:]
     manifest = native.read_take(take)
-    assert len(manifest["frames"]) == 30 and manifest["stages"][-1]["name"] == "tracking"
+    assert len(manifest["frames"]) == 30 and [s["name"] for s in manifest["stages"]][-2:] == ["tracking", "texture"]
 
 
 def test_import_take_as_double_in_blender(native, captured, blender_binary, tmp_path):
@@ -179,3 +179,27 @@ def test_import_take_as_double_in_blender(native, captured, blender_binary, tmp_
     result = subprocess.run([blender_binary, "-b", "--factory-startup", "--python-exit-code", "1", "--python", script,
                              "--", take, str(frame)], capture_output=True, text=True, env=env, timeout=600)
     assert result.returncode == 0 and "IMPORT OK" in result.stdout, (result.stdout + result.stderr)[-4000:]
+
+
+def test_texture_holds_the_persons_colours(native, captured, clip):
+    import cv2
+
+    take, _ = captured
+    manifest = native.read_take(take)
+    texture = manifest["body_model"]["texture"]
+    atlas = cv2.imread(os.path.join(take, texture["png"]))
+    confidence = cv2.imread(os.path.join(take, texture["confidence"]), cv2.IMREAD_GRAYSCALE)
+    assert atlas.shape == (1024, 1024, 3) and os.path.getsize(os.path.join(take, texture["exr"])) > 100000
+    seen = confidence > 0
+    assert 0.2 < seen.mean() < 0.9
+    # The colours gathered are the person's: their mean is the mean of the masked pixels of the video.
+    video = cv2.VideoCapture(os.path.join(clip, "cam1.mp4"))
+    person = []
+    for index in range(0, 60, 10):
+        video.set(cv2.CAP_PROP_POS_FRAMES, index)
+        ok, frame = video.read()
+        mask = native.read_mask(os.path.join(take, "masks", "%06d.png" % index)) > 0
+        person.append(frame[mask])
+    person = np.concatenate(person).mean(axis=0)
+    gathered = atlas[seen].mean(axis=0)
+    assert np.all(np.abs(gathered - person) < 30), (gathered, person)

@@ -1,0 +1,85 @@
+// Texture accumulation on a synthetic frame with known colours: the body mesh
+// posed in front of a camera, the "video" painted with the mesh's own part
+// colours, so every texel seen must come back with its part's colour; the
+// fill gives every chart texel a colour and mirrors the left/right twins.
+#include <gtest/gtest.h>
+#include <opencv2/imgproc.hpp>
+
+#include "kagemusha/model/body_mesh.h"
+#include "kagemusha/model/rasterizer.h"
+#include "kagemusha/texture/texture_atlas.h"
+#include "kagemusha/util/errors.h"
+
+namespace kagemusha {
+namespace {
+
+cv::Vec3b part_colour(int part) { return {static_cast<uint8_t>(40 + 13 * part), static_cast<uint8_t>(200 - 11 * part), static_cast<uint8_t>(90 + 7 * part)}; }
+
+TEST(Texture, SeenTexelsTakeTheirPartsColourAndTheFillCoversTheCharts) {
+  const BodyShape shape = BodyShape::standard_adult(1.75);
+  const BodyMesh mesh = build_body_mesh(shape);
+  const CameraModel camera = CameraModel::default_guess(640, 480);
+  BodyPose pose = mesh.bind_pose;
+  pose.root_position = Eigen::Vector3d(0.0, 0.1, 3.5);
+  pose.root_rotation = Eigen::Vector3d(3.14159265358979, 0.0, 0.0);  // facing the camera, y up
+  std::vector<Eigen::Vector3f> positions, normals;
+  pose_body_mesh(shape, mesh, pose, positions, normals);
+  // Paint each pixel with the colour of the part the model shows there.
+  const ModelImage labels = render_model(shape, forward_kinematics(shape, pose), camera, false);
+  cv::Mat image(camera.height, camera.width, CV_8UC3, cv::Scalar(0, 0, 0));
+  for (int y = 0; y < image.rows; ++y)
+    for (int x = 0; x < image.cols; ++x)
+      if (labels.labels.at<uint8_t>(y, x) != kNoPart) image.at<cv::Vec3b>(y, x) = part_colour(labels.labels.at<uint8_t>(y, x));
+  TextureSettings settings;
+  settings.size = 512;
+  TextureAccumulator atlas(mesh, settings);
+  atlas.add_frame(positions, normals, image, labels.mask(), camera);
+  const cv::Mat colour = atlas.colour(), confidence = atlas.confidence(), charts = atlas.chart_mask();
+
+  // Texels of the torso's and the thighs' charts seen from the front have their part's colour.
+  int checked = 0, right = 0;
+  for (const Part p : {Part::kTorso, Part::kLeftThigh, Part::kRightThigh}) {
+    const Eigen::Vector4f tile = atlas_tile(p);
+    const cv::Rect r(static_cast<int>(tile[0] * 512), static_cast<int>((1 - tile[1] - tile[3]) * 512),
+                     static_cast<int>(tile[2] * 512), static_cast<int>(tile[3] * 512));
+    const cv::Vec3b want = part_colour(index(p));
+    for (int y = r.y + r.height / 4; y < r.y + 3 * r.height / 4; ++y)
+      for (int x = r.x; x < r.x + r.width; ++x) {
+        if (confidence.at<float>(y, x) <= 0) continue;
+        const cv::Vec3f c = colour.at<cv::Vec3f>(y, x) * 255.0f;
+        ++checked;
+        right += std::abs(c[0] - want[0]) + std::abs(c[1] - want[1]) + std::abs(c[2] - want[2]) < 24;
+      }
+  }
+  ASSERT_GT(checked, 1000);
+  EXPECT_GT(static_cast<double>(right) / checked, 0.9);
+  // About half of the body faces the camera.
+  cv::Mat seen;
+  cv::compare(confidence, 0.0, seen, cv::CMP_GT);
+  const double share = static_cast<double>(cv::countNonZero(seen)) / cv::countNonZero(charts);
+  EXPECT_GT(share, 0.25);
+  EXPECT_LT(share, 0.7);
+  // The fill leaves no chart texel black.
+  const cv::Mat filled = fill_unseen(colour, confidence, charts);
+  int black = 0;
+  for (int y = 0; y < 512; ++y)
+    for (int x = 0; x < 512; ++x)
+      if (charts.at<uint8_t>(y, x)) {
+        const cv::Vec3f c = filled.at<cv::Vec3f>(y, x);
+        black += c[0] + c[1] + c[2] < 1e-3f;
+      }
+  EXPECT_EQ(black, 0);
+}
+
+TEST(Texture, RejectsMismatchedInput) {
+  const BodyMesh mesh = build_body_mesh(BodyShape::standard_adult());
+  TextureSettings tiny;
+  tiny.size = 8;
+  EXPECT_THROW(TextureAccumulator(mesh, tiny), InputError);
+  TextureAccumulator atlas(mesh, TextureSettings{256});
+  const cv::Mat image(100, 100, CV_8UC3, cv::Scalar::all(0));
+  EXPECT_THROW(atlas.add_frame({}, {}, image, {}, CameraModel::default_guess(100, 100)), InputError);
+}
+
+}  // namespace
+}  // namespace kagemusha
