@@ -154,6 +154,34 @@ def cmd_texture(args):
     return 0
 
 
+def cmd_render(args):
+    from kagemusha.core import render
+
+    native = _native()
+    if args.calib and not args.camera:
+        sys.stderr.write("kagemusha render: --calib needs --camera NAME\n")
+        return EXIT_BAD_INPUT
+    if args.calib:
+        view = {"calibration": os.path.abspath(args.calib), "camera": args.camera}
+    elif args.orbit is None and args.elevation is None and args.distance is None:
+        view = {"source": True}
+    else:
+        view = {"orbit": args.orbit or 0.0, "elevation": args.elevation or 0.0, "distance": args.distance or 0.0}
+    frames = None
+    if args.frames:
+        first, _, last = args.frames.partition(":")
+        frames = (int(first), int(last) - 1)
+    try:
+        summary = render.render(native, args.take, args.output, view, background=args.background,
+                                colour=args.colour, image=args.image, engine=args.engine, samples=args.samples,
+                                scale=args.scale, frames=frames, progress=ProgressLine(not args.quiet))
+    except (ValueError, RuntimeError) as exc:
+        sys.stderr.write(f"kagemusha render: {exc}\n")
+        return EXIT_BAD_INPUT
+    print(json.dumps(summary | {"frames": len(summary["frames"])}, indent=1))
+    return 0
+
+
 def cmd_export(args):
     from kagemusha.core import export
 
@@ -324,6 +352,25 @@ def build_parser():
                    help="leave every Nth tracked frame out (to check the double against them)")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=cmd_texture)
+
+    p = verbs.add_parser("render", help="film the take's double from a chosen camera to a video (headless Blender)")
+    p.add_argument("take")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.mp4")
+    p.add_argument("--calib", metavar="FILE", help="calibration JSON with the camera to film from")
+    p.add_argument("--camera", metavar="NAME", help="camera name in --calib")
+    p.add_argument("--orbit", type=float, metavar="DEG", help="degrees around the person from the source camera")
+    p.add_argument("--elevation", type=float, metavar="DEG", help="degrees above the person's centre")
+    p.add_argument("--distance", type=float, metavar="M", help="metres from the person (default: the source's)")
+    p.add_argument("--engine", choices=["eevee", "cycles", "workbench"], default="eevee")
+    p.add_argument("--samples", type=int, default=32, help="Cycles samples")
+    p.add_argument("--background", choices=["color", "image", "plate"], default="color",
+                   help="plain colour (--colour), an image (--image), or the source video (source camera only)")
+    p.add_argument("--colour", default="grey", help="background colour: grey, black, white, green, blue or #rrggbb")
+    p.add_argument("--image", help="background image for --background image")
+    p.add_argument("--scale", type=float, default=1.0, help="output size as a share of the source's (e.g. 0.5)")
+    p.add_argument("--frames", metavar="A:B", help="source frames A..B-1 (default: every posed frame)")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(run=cmd_render)
 
     p = verbs.add_parser("export", help="write a take's tracked motion to other formats")
     p.add_argument("take")

@@ -10,8 +10,9 @@ import time
 import bpy
 import numpy as np
 
-from ..core import double
-from .initial_pose_ops import ARMATURE_NAME, _bone_axes, _native_and_take, build_armature, build_source_camera
+from ..core import double, rig, views
+from .initial_pose_ops import (ARMATURE_NAME, _bone_axes, _native_and_take, build_armature, build_source_camera,
+                               set_camera)
 
 MESH_NAME = "KagemushaDouble"
 ACTION_NAME = "KagemushaMotion"
@@ -132,4 +133,63 @@ class KAGEMUSHA_OT_import_take(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (KAGEMUSHA_OT_import_take,)
+VIEW_CAMERA_NAME = "KagemushaViewCamera"
+
+
+def add_view_camera(context, native, manifest, orbit=0.0, elevation=0.0, distance=0.0, calibration="", camera_name=""):
+    """A camera for re-filming: a calibration's named camera, or `orbit` degrees around the person
+    from the source camera's side, `elevation` degrees up, `distance` metres away (0: the source's)."""
+    cam = manifest["camera"]
+    world = rig.blender_from_take_world(manifest)
+    if calibration:
+        chosen = [c for c in native.read_calibration(calibration) if c.name == camera_name]
+        if not chosen:
+            raise ValueError(f"camera '{camera_name}' is not in {calibration}")
+        c = chosen[0]
+        cam = {"image_size": [c.width, c.height], "K": np.array(c.K).tolist(), "R": np.array(c.R).tolist(),
+               "t": np.array(c.t).tolist()}
+        lens, shift_x, shift_y, matrix = views.opencv_camera_in_blender(cam, world)
+    else:
+        lens, _, _, source = views.opencv_camera_in_blender(cam, world)
+        matrix = views.orbit_camera(views.person_centre(manifest), source[:3, 3], orbit, elevation, distance or None)
+        shift_x = shift_y = 0.0
+    data = bpy.data.cameras.get(VIEW_CAMERA_NAME) or bpy.data.cameras.new(VIEW_CAMERA_NAME)
+    obj = bpy.data.objects.get(VIEW_CAMERA_NAME) or bpy.data.objects.new(VIEW_CAMERA_NAME, data)
+    if obj.name not in context.scene.collection.objects:
+        context.scene.collection.objects.link(obj)
+    set_camera(obj, lens, shift_x, shift_y, matrix)
+    context.scene.render.resolution_x, context.scene.render.resolution_y = cam["image_size"]
+    context.scene.camera = obj
+    return obj
+
+
+class KAGEMUSHA_OT_add_view_camera(bpy.types.Operator):
+    bl_idname = "kagemusha.add_view_camera"
+    bl_label = "Add View Camera"
+    bl_description = "Add a camera to re-film the take from: around the person, or a calibration's named camera"
+    bl_options = {"REGISTER", "UNDO"}
+
+    orbit: bpy.props.FloatProperty(name="Orbit", description="Degrees around the person from the source camera",
+                                   default=60.0, min=-360.0, max=360.0)
+    elevation: bpy.props.FloatProperty(name="Elevation", description="Degrees above the person's centre",
+                                       default=10.0, min=-80.0, max=80.0)
+    distance: bpy.props.FloatProperty(name="Distance", description="Metres from the person (0: the source camera's)",
+                                      default=0.0, min=0.0, max=100.0)
+    calibration: bpy.props.StringProperty(name="Calibration", description="Calibration JSON (else orbit)",
+                                          subtype="FILE_PATH")
+    camera_name: bpy.props.StringProperty(name="Camera", description="Camera name in the calibration")
+
+    def execute(self, context):
+        native, take, manifest = _native_and_take(self, context)
+        if manifest is None:
+            return {"CANCELLED"}
+        try:
+            add_view_camera(context, native, manifest, self.orbit, self.elevation, self.distance,
+                            bpy.path.abspath(self.calibration) if self.calibration else "", self.camera_name)
+        except (ValueError, native.Error) as exc:
+            self.report({"ERROR"}, f"Kagemusha: {exc}")
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+CLASSES = (KAGEMUSHA_OT_import_take, KAGEMUSHA_OT_add_view_camera)

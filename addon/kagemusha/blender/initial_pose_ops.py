@@ -14,7 +14,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Vector
 
-from ..core import native_loader, rig
+from ..core import native_loader, rig, views
 
 ARMATURE_NAME = "KagemushaBody"
 CAMERA_NAME = "KagemushaSourceCamera"
@@ -109,28 +109,24 @@ def read_pose(obj, manifest):
     return rig.bone_transforms_to_pose(transforms, axes, head, rig.blender_from_take_world(manifest))
 
 
+def set_camera(obj, lens, shift_x, shift_y, matrix):
+    """Give a Blender camera object a lens (36 mm sensor, horizontal fit), shift and camera-to-world."""
+    obj.data.sensor_fit = "HORIZONTAL"
+    obj.data.sensor_width = views.SENSOR_WIDTH_MM
+    obj.data.lens = lens
+    obj.data.shift_x, obj.data.shift_y = shift_x, shift_y
+    obj.matrix_world = Matrix(np.asarray(matrix).tolist())
+
+
 def build_source_camera(context, manifest):
     """A Blender camera with the take camera's intrinsics and pose (distortion is left out)."""
     cam = manifest["camera"]
     width, height = cam["image_size"]
-    K = np.array(cam["K"], float)
-    R, t = np.array(cam["R"], float), np.array(cam["t"], float)
-    world = rig.blender_from_take_world(manifest)
     data = bpy.data.cameras.get(CAMERA_NAME) or bpy.data.cameras.new(CAMERA_NAME)
     obj = bpy.data.objects.get(CAMERA_NAME) or bpy.data.objects.new(CAMERA_NAME, data)
     if obj.name not in context.scene.collection.objects:
         context.scene.collection.objects.link(obj)
-    data.sensor_fit = "HORIZONTAL"
-    data.sensor_width = 36.0
-    data.lens = K[0, 0] / width * data.sensor_width
-    # Principal point offset, in units of the larger image side.
-    data.shift_x = -(K[0, 2] - (width - 1) / 2) / max(width, height)
-    data.shift_y = (K[1, 2] - (height - 1) / 2) / max(width, height)
-    # OpenCV camera (x right, y down, z forward) -> Blender camera (x right, y up, -z forward).
-    cam_to_world = world @ R.T @ np.diag([1.0, -1.0, -1.0])
-    centre = world @ (-R.T @ t)
-    m = Matrix(np.vstack([np.hstack([cam_to_world, centre[:, None]]), [0, 0, 0, 1]]).tolist())
-    obj.matrix_world = m
+    set_camera(obj, *views.opencv_camera_in_blender(cam, rig.blender_from_take_world(manifest)))
     scene = context.scene
     scene.render.resolution_x, scene.render.resolution_y = width, height
     scene.camera = obj

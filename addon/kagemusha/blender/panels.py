@@ -61,6 +61,7 @@ class KAGEMUSHA_PT_capture(_KagemushaSidebar, bpy.types.Panel):
         layout.prop(settings, "take_dir")
         layout.operator("kagemusha.capture", icon="RENDER_ANIMATION")
         layout.operator("kagemusha.import_take", icon="OUTLINER_OB_ARMATURE")
+        layout.operator("kagemusha.add_view_camera", icon="VIEW_CAMERA")
 
 
 class KAGEMUSHA_PT_initial_pose(_KagemushaSidebar, bpy.types.Panel):

@@ -1,0 +1,95 @@
+"""`./kagemusha render`: the take's double filmed from a chosen camera, composited over a background,
+written to a video (plain Python around a headless Blender; no bpy here).
+
+Blender renders the person alone (transparent film); the background is laid in here:
+a plain colour, an image, or the source video's own frames - the plate, which only the
+source camera sees (any other camera would need the scene behind the person in 3D).
+"""
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+
+import cv2
+import numpy as np
+
+ADDON_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+SCRIPT = os.path.join(ADDON_ROOT, "kagemusha", "blender", "render_script.py")
+NAMED_COLOURS = {"grey": (128, 128, 128), "black": (0, 0, 0), "white": (255, 255, 255), "green": (0, 177, 64),
+                 "blue": (255, 120, 0)}
+
+
+def parse_colour(text):
+    """'grey', '#rrggbb' -> BGR tuple."""
+    if text in NAMED_COLOURS:
+        return NAMED_COLOURS[text]
+    if len(text) == 7 and text.startswith("#"):
+        r, g, b = (int(text[i:i + 2], 16) for i in (1, 3, 5))
+        return (b, g, r)
+    raise ValueError(f"background colour '{text}': use a name ({', '.join(NAMED_COLOURS)}) or #rrggbb")
+
+
+def render(native, take, output, view, background="color", colour="grey", image=None, engine="eevee", samples=32,
+           scale=1.0, frames=None, blender="blender", progress=None):
+    """Render; returns a summary dict. `view`: {"source": True} or {"orbit", "elevation", "distance"} or
+    {"calibration", "camera"}. Raises ValueError for choices that cannot work."""
+    manifest = native.read_take(take)
+    if background == "plate" and not view.get("source"):
+        raise ValueError("the source plate is only seen from the source camera; use --background color or image "
+                         "for a new viewpoint (or render the source view)")
+    if background == "image" and not (image and os.path.isfile(image)):
+        raise ValueError(f"background image '{image}' not found")
+    fill = parse_colour(colour) if background == "color" else None
+    first, last = frames if frames else (manifest["frame_range"]["begin"], manifest["frame_range"]["end"] - 1)
+    work = tempfile.mkdtemp(prefix=".kagemusha-render-", dir=os.path.dirname(os.path.abspath(output)))
+    try:
+        settings_path = os.path.join(work, "settings.json")
+        json.dump({"addon_root": ADDON_ROOT, "take": os.path.abspath(take), "frames_dir": work, "view": view,
+                   "engine": engine, "samples": samples, "scale": scale, "first": first, "last": last},
+                  open(settings_path, "w"))
+        if progress:
+            progress(0.05, "rendering in Blender")
+        result = subprocess.run([blender, "-b", "--factory-startup", "--python-exit-code", "1", "--python", SCRIPT,
+                                 "--", settings_path], capture_output=True, text=True)
+        line = next((l for l in result.stdout.splitlines() if l.startswith("KAGEMUSHA_RENDER ")), None)
+        if result.returncode != 0 or line is None:
+            raise RuntimeError("Blender failed to render the take:\n" + (result.stdout + result.stderr)[-2000:])
+        summary = json.loads(line.split(" ", 1)[1])
+        if not summary["frames"]:
+            raise ValueError(f"{take}: no posed frame in {first}..{last} to render")
+        if progress:
+            progress(0.8, "compositing and encoding")
+        _encode(native, manifest, work, summary, output, background, fill, image)
+        summary["output"] = os.path.abspath(output)
+        return summary
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _encode(native, manifest, work, summary, output, background, fill, image):
+    width, height = summary["size"]
+    backdrop = None
+    if background == "image":
+        backdrop = cv2.resize(cv2.imread(image), (width, height), interpolation=cv2.INTER_AREA)
+    reader = native.VideoReader(manifest["source"]["path"]) if background == "plate" else None
+    handle, temporary = tempfile.mkstemp(suffix=".mp4", dir=os.path.dirname(os.path.abspath(output)))
+    os.close(handle)
+    writer = cv2.VideoWriter(temporary, cv2.VideoWriter_fourcc(*"mp4v"), manifest["fps"], (width, height))
+    try:
+        for index in summary["frames"]:
+            rgba = cv2.imread(os.path.join(work, "%06d.png" % index), cv2.IMREAD_UNCHANGED)
+            if background == "plate":
+                reader.seek(index)
+                base = cv2.resize(reader.read(), (width, height), interpolation=cv2.INTER_AREA)
+            elif backdrop is not None:
+                base = backdrop
+            else:
+                base = np.full((height, width, 3), fill, np.uint8)
+            alpha = rgba[..., 3:4].astype(np.float32) / 255.0
+            writer.write((base * (1 - alpha) + rgba[..., :3] * alpha).astype(np.uint8))
+        writer.release()
+        os.replace(temporary, output)
+    finally:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
