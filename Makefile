@@ -48,7 +48,8 @@ endif
 	./kagemusha info $(DEMO_DIR)/take
 	./kagemusha export $(DEMO_DIR)/take --joints $(DEMO_DIR)/joints3d.json
 	$(PYTHON) bench/init_overlays $(DEMO_DIR)/take -o $(DEMO_DIR)/poses.png
-	@echo "demo: contact sheet at $(DEMO_DIR)/take/contact_sheet.png, tracked poses at $(DEMO_DIR)/poses.png, joints at $(DEMO_DIR)/joints3d.json"
+	./kagemusha render $(DEMO_DIR)/take -o $(DEMO_DIR)/new_view.mp4 --orbit 60 --elevation 10 --scale 0.5
+	@echo "demo: contact sheet at $(DEMO_DIR)/take/contact_sheet.png, tracked poses at $(DEMO_DIR)/poses.png, joints at $(DEMO_DIR)/joints3d.json, the double from a new viewpoint at $(DEMO_DIR)/new_view.mp4"
 
 clean:
 	rm -rf $(BUILD)

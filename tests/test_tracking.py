@@ -203,3 +203,27 @@ def test_texture_holds_the_persons_colours(native, captured, clip):
     person = np.concatenate(person).mean(axis=0)
     gathered = atlas[seen].mean(axis=0)
     assert np.all(np.abs(gathered - person) < 30), (gathered, person)
+
+
+def test_render_from_a_new_viewpoint_and_the_source_plate(native, captured, tmp_path):
+    import cv2
+
+    take, _ = captured
+    orbit = tmp_path / "orbit.mp4"
+    result = run("render", take, "-o", str(orbit), "--orbit", "90", "--elevation", "10", "--engine", "workbench",
+                 "--scale", "0.5", "--frames", "10:15", "-q")
+    assert result.returncode == 0, result.stderr[-3000:]
+    video = cv2.VideoCapture(str(orbit))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 5 and int(video.get(cv2.CAP_PROP_FRAME_WIDTH)) == 240
+    ok, frame = video.read()
+    assert ok and (np.abs(frame.astype(int) - 128).sum(axis=2) > 40).mean() > 0.01  # the person over the grey
+    # From the source camera over the plate, the double covers the person's mask.
+    plate = tmp_path / "plate.mp4"
+    result = run("render", take, "-o", str(plate), "--background", "plate", "--engine", "workbench",
+                 "--frames", "20:22", "-q")
+    assert result.returncode == 0, result.stderr[-3000:]
+    # A new viewpoint cannot see the plate: a clear refusal, nothing written.
+    refused = tmp_path / "refused.mp4"
+    result = run("render", take, "-o", str(refused), "--orbit", "45", "--background", "plate", "-q")
+    assert result.returncode == 2 and "only seen from the source camera" in result.stderr
+    assert not refused.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["orbit.mp4", "plate.mp4"]
