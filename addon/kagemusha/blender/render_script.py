@@ -46,7 +46,13 @@ scene.render.engine = engine
 if engine == "CYCLES":
     scene.cycles.samples = settings["samples"]
     scene.cycles.use_denoising = False  # Debian's Blender has no OIDN
+if engine == "BLENDER_WORKBENCH":
+    # The atlas as it is, unlit: what image comparisons with the source need.
+    scene.display.shading.light = "FLAT"
+    scene.display.shading.color_type = "TEXTURE"
 scene.render.film_transparent = True
+# Colours as the video has them (Blender 3.x defaults to Filmic, which flattens them).
+scene.view_settings.view_transform = "Standard"
 scene.render.resolution_percentage = int(round(100 * settings["scale"]))
 scene.render.image_settings.file_format = "PNG"
 scene.render.image_settings.color_mode = "RGBA"
