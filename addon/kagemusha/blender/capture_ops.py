@@ -11,17 +11,8 @@ import os
 
 import bpy
 
-from ..core import capture, jobs, native_loader
-
-
-def _native(operator):
-    status = native_loader.current_status()
-    if status is None or not status.ok:
-        operator.report({"ERROR"}, "Kagemusha: the native module is not loaded (see the Kagemusha panel)")
-        return None
-    import kagemusha_native
-
-    return kagemusha_native
+from ..core import capture, jobs
+from .initial_pose_ops import _native
 
 
 def _capture_work(native, settings):

@@ -12,6 +12,15 @@ class _KagemushaSidebar:
     bl_category = "Kagemusha"
 
 
+class _NeedsNative(_KagemushaSidebar):
+    """Sub-panels shown only once the native module has loaded."""
+
+    @classmethod
+    def poll(cls, context):
+        status = native_loader.current_status()
+        return status is not None and status.ok
+
+
 class KAGEMUSHA_PT_main(_KagemushaSidebar, bpy.types.Panel):
     bl_idname = "KAGEMUSHA_PT_main"
     bl_label = "Kagemusha"
@@ -20,16 +29,11 @@ class KAGEMUSHA_PT_main(_KagemushaSidebar, bpy.types.Panel):
         status_ui.draw_status(self.layout, context, native_loader.current_status())
 
 
-class KAGEMUSHA_PT_build_info(_KagemushaSidebar, bpy.types.Panel):
+class KAGEMUSHA_PT_build_info(_NeedsNative, bpy.types.Panel):
     bl_idname = "KAGEMUSHA_PT_build_info"
     bl_label = "Build Info"
     bl_parent_id = KAGEMUSHA_PT_main.bl_idname
     bl_options = {"DEFAULT_CLOSED"}
-
-    @classmethod
-    def poll(cls, context):
-        status = native_loader.current_status()
-        return status is not None and status.ok
 
     def draw(self, context):
         status = native_loader.current_status()
@@ -39,15 +43,10 @@ class KAGEMUSHA_PT_build_info(_KagemushaSidebar, bpy.types.Panel):
         column.label(text=f"file: {status.location}")
 
 
-class KAGEMUSHA_PT_capture(_KagemushaSidebar, bpy.types.Panel):
+class KAGEMUSHA_PT_capture(_NeedsNative, bpy.types.Panel):
     bl_idname = "KAGEMUSHA_PT_capture"
     bl_label = "Capture"
     bl_parent_id = KAGEMUSHA_PT_main.bl_idname
-
-    @classmethod
-    def poll(cls, context):
-        status = native_loader.current_status()
-        return status is not None and status.ok
 
     def draw(self, context):
         settings = context.scene.kagemusha
@@ -64,15 +63,10 @@ class KAGEMUSHA_PT_capture(_KagemushaSidebar, bpy.types.Panel):
         layout.operator("kagemusha.add_view_camera", icon="VIEW_CAMERA")
 
 
-class KAGEMUSHA_PT_initial_pose(_KagemushaSidebar, bpy.types.Panel):
+class KAGEMUSHA_PT_initial_pose(_NeedsNative, bpy.types.Panel):
     bl_idname = "KAGEMUSHA_PT_initial_pose"
     bl_label = "Initial Pose"
     bl_parent_id = KAGEMUSHA_PT_main.bl_idname
-
-    @classmethod
-    def poll(cls, context):
-        status = native_loader.current_status()
-        return status is not None and status.ok
 
     def draw(self, context):
         layout = self.layout

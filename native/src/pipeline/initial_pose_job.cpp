@@ -143,22 +143,16 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
   take.body_model = shape_to_json(shape);
   take.body_model.value()["height_source"] = rep.height_source;
 
-  TakeStage stage;
-  stage.name = "initial_pose";
-  stage.software_version = kVersion;
-  stage.settings = {{"database", (o.database.empty() ? default_database_path() : o.database).string()},
-                    {"database_entries", db.size()},
-                    {"height", o.height},
-                    {"stride", o.stride},
-                    {"confident", o.confident},
-                    {"candidates", o.settings.candidates},
-                    {"ekf", o.settings.run_ekf},
-                    {"ekf_passes", o.settings.ekf_passes}};
   rep.seconds = seconds_since(t0);
-  stage.seconds = rep.seconds;
-  stage.finished_utc = utc_now_iso8601();
-  stage.summary = rep.to_json();
-  replace_stage(take, stage);
+  const nlohmann::json settings = {{"database", (o.database.empty() ? default_database_path() : o.database).string()},
+                                   {"database_entries", db.size()},
+                                   {"height", o.height},
+                                   {"stride", o.stride},
+                                   {"confident", o.confident},
+                                   {"candidates", o.settings.candidates},
+                                   {"ekf", o.settings.run_ekf},
+                                   {"ekf_passes", o.settings.ekf_passes}};
+  record_stage(take, "initial_pose", settings, rep.seconds, rep.to_json());
   report_progress(progress, 0.97, "writing the take");
   write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take);
   report_progress(progress, 1.0, "initial pose done");

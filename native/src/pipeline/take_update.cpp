@@ -3,6 +3,7 @@
 #include <algorithm>
 
 #include "kagemusha/take/take_io.h"
+#include "kagemusha/version.h"
 
 namespace kagemusha {
 namespace fs = std::filesystem;
@@ -44,6 +45,18 @@ void replace_stage(Take& take, const TakeStage& stage) {
                                    [&](const TakeStage& s) { return s.name == stage.name; }),
                     take.stages.end());
   take.stages.push_back(stage);
+}
+
+void record_stage(Take& take, const std::string& name, const nlohmann::json& settings, double seconds,
+                  const nlohmann::json& summary) {
+  TakeStage stage;
+  stage.name = name;
+  stage.software_version = kVersion;
+  stage.settings = settings;
+  stage.seconds = seconds;
+  stage.finished_utc = utc_now_iso8601();
+  stage.summary = summary;
+  replace_stage(take, stage);
 }
 
 }  // namespace kagemusha

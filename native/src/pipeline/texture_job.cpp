@@ -12,9 +12,9 @@
 #include "kagemusha/take/mesh_io.h"
 #include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/take_io.h"
+#include "kagemusha/util/atomic_file.h"
 #include "kagemusha/util/errors.h"
 #include "kagemusha/util/timing.h"
-#include "kagemusha/version.h"
 
 namespace kagemusha {
 namespace fs = std::filesystem;
@@ -23,9 +23,9 @@ namespace {
 float srgb_to_linear(float c) { return c <= 0.04045f ? c / 12.92f : std::pow((c + 0.055f) / 1.055f, 2.4f); }
 
 void write_png(const fs::path& path, const cv::Mat& image) {
-  const fs::path tmp = path.string() + ".tmp.png";
-  if (!cv::imwrite(tmp.string(), image)) throw FileError("cannot write " + tmp.string());
-  fs::rename(tmp, path);
+  std::vector<uchar> bytes;
+  if (!cv::imencode(".png", image, bytes)) throw FileError("cannot encode " + path.string());
+  write_file_atomic(path, std::string(bytes.begin(), bytes.end()));
 }
 
 }  // namespace
@@ -113,16 +113,11 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   take.body_model.value()["texture"] = {{"exr", "texture.exr"}, {"png", "texture.png"},
                                         {"confidence", "texture_confidence.png"}, {"size", o.texture.size},
                                         {"colour_space", "linear Rec.709 (EXR), sRGB (PNG)"}};
-  TakeStage stage;
-  stage.name = "texture";
-  stage.software_version = kVersion;
-  stage.settings = {{"size", o.texture.size}, {"stride", o.stride}, {"hold_out_every", o.hold_out_every},
-                    {"min_facing", o.texture.min_facing}};
   rep.seconds = seconds_since(t0);
-  stage.seconds = rep.seconds;
-  stage.finished_utc = utc_now_iso8601();
-  stage.summary = rep.to_json();
-  replace_stage(take, stage);
+  record_stage(take, "texture",
+               {{"size", o.texture.size}, {"stride", o.stride}, {"hold_out_every", o.hold_out_every},
+                {"min_facing", o.texture.min_facing}},
+               rep.seconds, rep.to_json());
   report_progress(progress, 0.95, "writing the textures");
   write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take, [&](const fs::path& staging) {
     write_texture_exr(staging / "texture.exr", linear);

@@ -16,7 +16,6 @@
 #include "kagemusha/track/shape_refinement.h"
 #include "kagemusha/util/errors.h"
 #include "kagemusha/util/timing.h"
-#include "kagemusha/version.h"
 
 namespace kagemusha {
 namespace fs = std::filesystem;
@@ -281,11 +280,8 @@ void record_results(Take& take, std::vector<FrameResult>& results, int anchor, c
   rep.iou_median = median_of(ious);
 }
 
-TakeStage tracking_stage(const TrackingJobOptions& o, const TrackingJobReport& rep) {
-  TakeStage stage;
-  stage.name = "tracking";
-  stage.software_version = kVersion;
-  stage.settings = {{"work_person_size", o.work_person_size},
+nlohmann::json tracking_settings(const TrackingJobOptions& o) {
+  return {{"work_person_size", o.work_person_size},
                     {"smoothing", o.smoothing},
                     {"recovery", o.recovery},
                     {"lost_iou", o.lost_iou},
@@ -295,10 +291,6 @@ TakeStage tracking_stage(const TrackingJobOptions& o, const TrackingJobReport& r
                     {"use_detections", o.use_detections},
                     {"pyramid_levels", o.tracker.pyramid_levels},
                     {"iterations_per_level", o.tracker.iterations_per_level}};
-  stage.seconds = rep.seconds;
-  stage.finished_utc = utc_now_iso8601();
-  stage.summary = rep.to_json();
-  return stage;
 }
 
 }  // namespace
@@ -407,7 +399,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
   take.body_model = body;
   rep.seconds = seconds_since(t0);
   rep.frames_per_second = rep.seconds > 0 ? rep.frames / rep.seconds : 0.0;
-  replace_stage(take, tracking_stage(o, rep));
+  record_stage(take, "tracking", tracking_settings(o), rep.seconds, rep.to_json());
   report_progress(progress, 0.97, "writing the take");
   write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take,
                      [&](const fs::path& staging) { write_body_mesh(staging / kBodyMeshFile, mesh); });

@@ -23,4 +23,8 @@ bool has_flag(const FrameQuality& quality, const std::string& flag);
 // Replace (or add) the stage of the same name.
 void replace_stage(Take& take, const TakeStage& stage);
 
+// Record a stage that has just finished (this software's version, now), replacing an earlier run.
+void record_stage(Take& take, const std::string& name, const nlohmann::json& settings, double seconds,
+                  const nlohmann::json& summary);
+
 }  // namespace kagemusha
