@@ -26,7 +26,8 @@ BLENDER = os.environ.get("BLENDER", "/usr/bin/blender")
 IN_CI = os.environ.get("CI", "").lower() == "true"
 
 sys.path.insert(0, os.path.join(REPO, "bench", "gt"))
-import bvh as bvhlib                      # noqa: E402
+sys.path.insert(0, os.path.join(REPO, "addon"))
+from kagemusha.core import bvh as bvhlib  # noqa: E402
 from geometry import project, swing       # noqa: E402
 
 cv2 = pytest.importorskip("cv2")

@@ -16,7 +16,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-import bvh as bvhlib                      # noqa: E402
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "addon"))
+from kagemusha.core import bvh as bvhlib  # noqa: E402
 import contact_sheet                      # noqa: E402
 import scene_room                         # noqa: E402
 from geometry import project             # noqa: E402

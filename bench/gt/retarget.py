@@ -14,7 +14,7 @@ leg-length ratio.
 """
 import numpy as np
 
-import bvh as bvhlib
+from kagemusha.core import bvh as bvhlib  # render_gt.py puts addon/ on sys.path
 from geometry import BVH_TO_BLENDER, normalized, swing
 
 # rig bone -> (BVH joint candidates, direction-target candidates or None)

@@ -31,6 +31,17 @@ namespace {
 
 using ImageArray = py::array_t<uint8_t, py::array::c_style | py::array::forcecast>;
 
+PartPointTarget part_point_target(const py::dict& d) {
+  for (const char* key : {"part", "local", "target"})
+    if (!d.contains(key)) throw py::value_error(std::string("extra target: missing '") + key + "'");
+  PartPointTarget t;
+  t.part = part_from_name(d["part"].cast<std::string>());
+  t.local = d["local"].cast<Eigen::Vector3d>();
+  t.target = d["target"].cast<Eigen::Vector3d>();
+  if (d.contains("weight")) t.weight = d["weight"].cast<double>();
+  return t;
+}
+
 TrackerSettings tracker_settings(const py::dict& d) {
   TrackerSettings s;
   for (const auto& [key, value] : d) {
@@ -164,11 +175,20 @@ void bind_track(py::module_& m) {
            "Follow the body into the next frame: dict with pose, joints, iou, flow_points, outline_points.");
   m.def(
       "fit_pose_to_joints",
-      [](const std::vector<Eigen::Vector3d>& joints, const py::object& shape, const py::object& start) {
+      [](const std::vector<Eigen::Vector3d>& joints, const py::object& shape, const py::object& start,
+         const std::vector<double>& weights, const std::vector<py::dict>& extra, int iterations) {
         const BodyShape s = shape.is_none() ? shape_fitted_to_joints(joints) : python::shape_arg(shape);
         BodyPose start_pose;
         if (!start.is_none()) start_pose = pose_from_json(python_to_json(start), "start pose");
-        const JointFit fit = fit_pose_to_joints(s, joints, start.is_none() ? nullptr : &start_pose);
+        JointFitOptions options;
+        options.joint_weights = weights;
+        options.iterations = iterations;
+        for (const py::dict& e : extra) options.extra_targets.push_back(part_point_target(e));
+        JointFit fit;
+        {
+          py::gil_scoped_release release;
+          fit = fit_pose_to_joints(s, joints, start.is_none() ? nullptr : &start_pose, options);
+        }
         py::dict d;
         d["pose"] = json_to_python(pose_to_json(fit.pose));
         d["shape"] = json_to_python(shape_to_json(s));
@@ -177,7 +197,24 @@ void bind_track(py::module_& m) {
         return d;
       },
       py::arg("joints"), py::arg("shape") = py::none(), py::arg("start") = py::none(),
-      "Body-model pose whose 14 CMU joints fit the given ones (shape: None = scaled to them).");
+      py::arg("weights") = std::vector<double>{}, py::arg("extra") = std::vector<py::dict>{},
+      py::arg("iterations") = 40,
+      "Body-model pose whose 14 CMU joints fit the given ones (shape: None = scaled to them). weights: 14 "
+      "per-joint weights; extra: [{'part', 'local' [3] in the part's frame, 'target' [3], 'weight'}].");
+  m.def(
+      "pose_limit_violation",
+      [](const py::object& pose) { return limit_violation(pose_from_json(python_to_json(pose), "pose")); },
+      py::arg("pose"), "Largest amount (radians) by which any joint of the pose exceeds its anatomical limits.");
+  m.def(
+      "clamp_pose_to_limits",
+      [](const py::object& pose) {
+        const py::dict in = pose.cast<py::dict>();
+        py::dict out = json_to_python(pose_to_json(clamp_to_limits(pose_from_json(python_to_json(pose), "pose"))));
+        for (const auto& [key, value] : in)  // keep confidence, source, ... as they were
+          if (!out.contains(key)) out[key] = value;
+        return out;
+      },
+      py::arg("pose"), "The pose with every joint clamped into its anatomical limits.");
   m.def(
       "refine_part_widths",
       [](const py::object& shape, const std::vector<py::object>& poses, const std::vector<ImageArray>& masks,

@@ -13,6 +13,7 @@
 #include "kagemusha/acquire/camera.h"
 #include "kagemusha/acquire/video_source.h"
 #include "kagemusha/pipeline/silhouette_job.h"
+#include "kagemusha/pipeline/take_update.h"
 #include "kagemusha/silhouette/segmenter.h"
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/util/errors.h"
@@ -24,6 +25,7 @@ namespace fs = std::filesystem;
 using namespace kagemusha;
 using kagemusha::python::json_to_python;
 using kagemusha::python::mat_to_array;
+using kagemusha::python::python_to_json;
 
 namespace {
 
@@ -197,6 +199,16 @@ void bind_take(py::module_& m) {
       "read_take", [](const fs::path& dir) { return json_to_python(take_to_json(read_take(dir))); }, py::arg("path"),
       "Read and validate a take; returns its manifest as a dict.");
   m.def("validate_take", &validate_take_folder, py::arg("path"), "Problems with a take folder (empty list: valid).");
+  m.def(
+      "write_derived_take",
+      [](const fs::path& source_dir, const fs::path& target_dir, const py::dict& manifest) {
+        const Take take = take_from_json(python_to_json(manifest), target_dir.string() + "/take.json");
+        py::gil_scoped_release release;
+        write_derived_take(source_dir, target_dir, take);
+      },
+      py::arg("source"), py::arg("target"), py::arg("manifest"),
+      "Write a take made from SOURCE (an edited, retargeted or simulated motion) atomically as TARGET: the "
+      "manifest is validated, the source's mesh and textures are carried over (its masks only where frames use them).");
   m.def(
       "read_mask", [](const fs::path& path) { return mat_to_array(read_mask_png(path)); }, py::arg("path"),
       "A stored mask as an HxW uint8 array of 0/255.");

@@ -20,6 +20,10 @@ and for the root (torso) bone, whose world rotation is W R_root:
 """
 import numpy as np
 
+# The body model's parts as the take names them (kagemusha_native.body_rest_bones order).
+PART_NAMES = ("torso", "head", "left_upper_arm", "right_upper_arm", "left_thigh", "right_thigh", "left_forearm",
+              "right_forearm", "left_shin", "right_shin", "left_hand", "right_hand", "left_foot", "right_foot")
+
 # Body frame -> Blender rest frame: left -> +X, up -> +Z, forward -> -Y.
 REST = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 # Camera frame (x right, y down, z forward) -> z-up world for takes without calibration.

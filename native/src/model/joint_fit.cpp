@@ -53,7 +53,38 @@ BodyShape shape_fitted_to_joints(const std::vector<Eigen::Vector3d>& j) {
 
 JointFit fit_pose_to_joints(const BodyShape& shape, const std::vector<Eigen::Vector3d>& targets, const BodyPose* start,
                             int iterations) {
+  JointFitOptions options;
+  options.iterations = iterations;
+  return fit_pose_to_joints(shape, targets, start, options);
+}
+
+namespace {
+
+void check_fit_options(const JointFitOptions& options) {
+  if (!options.joint_weights.empty() && options.joint_weights.size() != 14)
+    throw InputError("joint fit: expected 14 joint weights, got " + std::to_string(options.joint_weights.size()));
+  for (double w : options.joint_weights)
+    if (!(w >= 0.0)) throw InputError("joint fit: joint weights must be >= 0");
+  for (const PartPointTarget& t : options.extra_targets)
+    if (!(t.weight >= 0.0)) throw InputError("joint fit: target weights must be >= 0");
+}
+
+// Adds one weighted point residual to the normal equations.
+void accumulate_point(const BodyPose& pose, const Kinematics& kin, Part part, const Eigen::Vector3d& point,
+                      const Eigen::Vector3d& target, double weight, Eigen::MatrixXd& H, Eigen::VectorXd& g) {
+  if (weight <= 0.0) return;
+  const Eigen::Matrix<double, 3, Eigen::Dynamic> J = point_jacobian(pose, kin, part, point, true);
+  const Eigen::Vector3d r = point - target;
+  H += weight * J.transpose() * J;
+  g += weight * J.transpose() * r;
+}
+
+}  // namespace
+
+JointFit fit_pose_to_joints(const BodyShape& shape, const std::vector<Eigen::Vector3d>& targets, const BodyPose* start,
+                            const JointFitOptions& options) {
   if (targets.size() != 14) throw InputError("joint fit: expected the 14 CMU joints");
+  check_fit_options(options);
   BodyPose pose;
   if (start) {
     pose = *start;
@@ -63,17 +94,17 @@ JointFit fit_pose_to_joints(const BodyShape& shape, const std::vector<Eigen::Vec
   }
   JointFit fit;
   const double lambda = 1e-4;  // keeps twists (unseen by joints) where they start
-  for (fit.iterations = 0; fit.iterations < iterations; ++fit.iterations) {
+  for (fit.iterations = 0; fit.iterations < options.iterations; ++fit.iterations) {
     const Kinematics kin = forward_kinematics(shape, pose);
     const std::vector<Eigen::Vector3d> joints = cmu_joints(shape, kin);
     Eigen::MatrixXd H = Eigen::MatrixXd::Identity(kPoseParameterCount, kPoseParameterCount) * lambda;
     Eigen::VectorXd g = Eigen::VectorXd::Zero(kPoseParameterCount);
     for (int i = 0; i < 14; ++i) {
-      const Eigen::Matrix<double, 3, Eigen::Dynamic> J = point_jacobian(pose, kin, part_carrying_cmu_joint(i), joints[i], true);
-      const Eigen::Vector3d r = joints[i] - targets[i];
-      H += J.transpose() * J;
-      g += J.transpose() * r;
+      const double w = options.joint_weights.empty() ? 1.0 : options.joint_weights[i];
+      accumulate_point(pose, kin, part_carrying_cmu_joint(i), joints[i], targets[i], w, H, g);
     }
+    for (const PartPointTarget& t : options.extra_targets)
+      accumulate_point(pose, kin, t.part, kin.to_reference(t.part, t.local), t.target, t.weight, H, g);
     const Eigen::VectorXd delta = H.ldlt().solve(-g);
     pose = clamp_to_limits(apply_pose_step(pose, delta));
     if (delta.norm() < 1e-7) break;

@@ -9,10 +9,13 @@ namespace kagemusha {
 namespace fs = std::filesystem;
 namespace {
 
-// Copy everything of the old take but its manifest into the staging folder.
-void copy_take_payload(const fs::path& from, const fs::path& staging) {
+// Copy everything of the old take but its manifest into the staging folder
+// (and but its masks when the new take's frames no longer come from the video).
+void copy_take_payload(const fs::path& from, const fs::path& staging, bool with_masks = true) {
   for (const auto& entry : fs::directory_iterator(from)) {
-    if (entry.path().filename() == kTakeManifestName) continue;
+    const fs::path name = entry.path().filename();
+    if (name == kTakeManifestName) continue;
+    if (!with_masks && (name == "masks" || name == "contact_sheet.png")) continue;
     fs::copy(entry.path(), staging / entry.path().filename(),
              fs::copy_options::recursive | fs::copy_options::overwrite_existing);
   }
@@ -26,6 +29,12 @@ void write_updated_take(const fs::path& source_dir, const fs::path& target_dir, 
     copy_take_payload(source_dir, staging);
     if (extra_payload) extra_payload(staging);
   });
+}
+
+void write_derived_take(const fs::path& source_dir, const fs::path& target_dir, const Take& take) {
+  const bool frames_use_masks =
+      std::any_of(take.frames.begin(), take.frames.end(), [](const TakeFrame& f) { return !f.mask.empty(); });
+  write_take(target_dir, take, [&](const fs::path& staging) { copy_take_payload(source_dir, staging, frames_use_masks); });
 }
 
 void add_flag(FrameQuality& q, const std::string& flag) {

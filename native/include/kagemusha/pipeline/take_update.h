@@ -16,6 +16,12 @@ void write_updated_take(const std::filesystem::path& source_dir, const std::file
                         const Take& take,
                         const std::function<void(const std::filesystem::path&)>& extra_payload = {});
 
+// A new take made from another one (an edited, retargeted or re-simulated
+// motion): the person's files (mesh, textures) are carried over, the masks
+// only when the new frames still reference them.
+void write_derived_take(const std::filesystem::path& source_dir, const std::filesystem::path& target_dir,
+                        const Take& take);
+
 void add_flag(FrameQuality& quality, const std::string& flag);
 void remove_flag(FrameQuality& quality, const std::string& flag);
 bool has_flag(const FrameQuality& quality, const std::string& flag);
