@@ -19,11 +19,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(REPO, "addon"))
 from kagemusha.core import evaluation, export, jobs  # noqa: E402
 
-CACHE = os.path.join(REPO, "build", "test_cache")
-SHARED = os.environ.get("KAGEMUSHA_SHARED_DATA") or os.path.join(REPO, "..", "shared", "data")
-CLIP = os.path.join(CACHE, "track_walk_60fps")
-GT_ARGS = ["--bvh", os.path.join(SHARED, "mocap", "cmu_02_01_walk.bvh"), "--seed", "21", "--frames", "40:160",
-           "--fps", "60", "--size", "480x270", "--cameras", "1", "-o", CLIP]
+CLIP = os.path.join(REPO, "build", "test_cache", "track_walk_60fps")  # the conftest's walk_clip
 KAGEMUSHA = [sys.executable, os.path.join(REPO, "kagemusha")]
 
 
@@ -32,21 +28,13 @@ def run(*args, timeout=600):
 
 
 @pytest.fixture(scope="module")
-def clip(native, shared_data, blender_binary):
-    result = subprocess.run([sys.executable, os.path.join(REPO, "bench", "groundtruth")] + GT_ARGS,
-                            capture_output=True, text=True)
-    assert result.returncode == 0, result.stderr[-3000:]
-    return CLIP
+def clip(walk_clip):
+    return walk_clip
 
 
 @pytest.fixture(scope="module")
-def captured(native, clip, tmp_path_factory):
-    take = str(tmp_path_factory.mktemp("capture") / "take")
-    result = run("capture", os.path.join(clip, "cam1.mp4"), "-o", take, "-q",
-                 "--mattes", os.path.join(clip, "masks", "cam1"),
-                 "--calib", os.path.join(clip, "calibration.json"), "--camera", "cam1")
-    assert result.returncode == 0, result.stderr[-3000:]
-    return take, json.loads(result.stdout)
+def captured(captured_walk):
+    return captured_walk
 
 
 def mpjpe_per_frame(native, manifest, clip_dir):

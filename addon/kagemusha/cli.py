@@ -202,6 +202,43 @@ def cmd_export(args):
     return 0
 
 
+def _motion_job(verb, job):
+    """Runs a motion job; bad input becomes a one-line message and exit status 2."""
+    from kagemusha.core import edits, mocap, skeletons
+
+    try:
+        summary = job()
+    except (ValueError, edits.EditError, mocap.MocapError, skeletons.SkeletonMapError) as exc:
+        sys.stderr.write(f"kagemusha {verb}: {exc}\n")
+        return EXIT_BAD_INPUT
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+def cmd_retarget(args):
+    from kagemusha.core import motion_jobs
+
+    native = _native()
+    return _motion_job("retarget", lambda: {"take": os.path.abspath(args.output), **motion_jobs.retarget_take(
+        native, args.take, args.bvh, args.output, mapping_path=args.mapping, in_place=args.in_place, fps=args.fps,
+        progress=ProgressLine(not args.quiet))})
+
+
+def cmd_edit(args):
+    from kagemusha.core import motion_jobs
+
+    native = _native()
+    return _motion_job("edit", lambda: {"take": os.path.abspath(args.output), **motion_jobs.edit_take(
+        native, args.take, args.edits, args.output, progress=ProgressLine(not args.quiet))})
+
+
+def cmd_poses(args):
+    from kagemusha.core import edits
+
+    print(json.dumps({name: pose["description"] for name, pose in edits.pose_library().items()}, indent=1))
+    return 0
+
+
 def take_summary(manifest):
     """The JSON summary `info` prints: what a user or a script wants first."""
     frames = manifest["frames"]
@@ -376,6 +413,27 @@ def build_parser():
     p.add_argument("take")
     p.add_argument("--joints", metavar="OUT.json", help="3D joints per frame in the ground truth's joints3d.json layout")
     p.set_defaults(run=cmd_export)
+
+    p = verbs.add_parser("retarget", help="another person's recorded motion (BVH) on the take's person; writes a new take")
+    p.add_argument("take")
+    p.add_argument("--bvh", required=True, metavar="CLIP", help="the motion, e.g. a CMU mocap BVH")
+    p.add_argument("-o", "--output", required=True, metavar="TAKE2")
+    p.add_argument("--mapping", metavar="FILE", help="skeleton map JSON for skeletons kagemusha does not know "
+                   "(docs/motion.md); default: detected from the joint names")
+    p.add_argument("--in-place", action="store_true", help="no travel: the root stays over its start (feet not planted)")
+    p.add_argument("--fps", type=float, help="frame rate of the new take (default: the take's)")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(run=cmd_retarget)
+
+    p = verbs.add_parser("edit", help="apply joint-angle edits (pose library, offsets) to a take; writes a new take")
+    p.add_argument("take")
+    p.add_argument("--edits", required=True, metavar="FILE", help="edit file (docs/motion.md)")
+    p.add_argument("-o", "--output", required=True, metavar="TAKE2")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(run=cmd_edit)
+
+    p = verbs.add_parser("poses", help="list the pose library that edit files can name")
+    p.set_defaults(run=cmd_poses)
 
     p = verbs.add_parser("info", help="JSON summary of a take")
     p.add_argument("take")

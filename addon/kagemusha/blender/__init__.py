@@ -7,9 +7,10 @@ enable/disable/enable cycles leave nothing behind.
 
 import bpy
 
-from . import capture_ops, double_ops, initial_pose_ops, operators, panels, preferences, properties
+from . import (capture_ops, double_ops, initial_pose_ops, motion_ops, operators, panels, preferences,
+               properties)
 
-_MODULES = (properties, preferences, operators, capture_ops, initial_pose_ops, double_ops, panels)
+_MODULES = (properties, preferences, operators, capture_ops, initial_pose_ops, double_ops, motion_ops, panels)
 
 
 def _classes():

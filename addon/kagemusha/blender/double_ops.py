@@ -70,23 +70,29 @@ def _skin_material(texture_path=None):
     return material
 
 
-def build_action(armature, manifest):
+def build_action(armature, manifest, name=ACTION_NAME, assign=True):
+    """The take's motion as an Action (a key per posed frame), replacing one of the same name."""
     keys, locations = double.motion_keys(manifest, _bone_axes(armature), np.array(armature.data.bones["torso"].head_local))
+    return action_from_keys(armature, keys, locations, name, assign), keys["torso"][0]
+
+
+def action_from_keys(armature, keys, locations, name, assign=False):
     armature.animation_data_create()
-    old = bpy.data.actions.get(ACTION_NAME)
+    old = bpy.data.actions.get(name)
     if old is not None:
         bpy.data.actions.remove(old)
-    action = bpy.data.actions.new(ACTION_NAME)
-    for name, (frames, quaternions) in keys.items():
-        path = f'pose.bones["{name}"].rotation_quaternion'
+    action = bpy.data.actions.new(name)
+    for bone, (frames, quaternions) in keys.items():
+        path = f'pose.bones["{bone}"].rotation_quaternion'
         for axis in range(4):
-            _fcurve(action, path, axis, name, frames, quaternions[:, axis])
+            _fcurve(action, path, axis, bone, frames, quaternions[:, axis])
     if len(locations):
         frames = keys["torso"][0]
         for axis in range(3):
             _fcurve(action, 'pose.bones["torso"].location', axis, "torso", frames, locations[:, axis])
-    armature.animation_data.action = action
-    return action, keys["torso"][0]
+    if assign:
+        armature.animation_data.action = action
+    return action
 
 
 def _fcurve(action, path, index, group, frames, values):

@@ -77,4 +77,44 @@ class KAGEMUSHA_PT_initial_pose(_NeedsNative, bpy.types.Panel):
         layout.label(text="Pose the body model over the video, then use it.", icon="INFO")
 
 
-CLASSES = (KAGEMUSHA_PT_main, KAGEMUSHA_PT_build_info, KAGEMUSHA_PT_capture, KAGEMUSHA_PT_initial_pose)
+class KAGEMUSHA_PT_motion(_NeedsNative, bpy.types.Panel):
+    bl_idname = "KAGEMUSHA_PT_motion"
+    bl_label = "Change the Motion"
+    bl_parent_id = KAGEMUSHA_PT_main.bl_idname
+
+    def draw(self, context):
+        settings = context.scene.kagemusha
+        layout = self.layout
+        box = layout.box()
+        box.label(text="Pose edit", icon="POSE_HLT")
+        box.prop(settings, "edit_file")
+        column = box.column(align=True)
+        column.enabled = not settings.edit_file
+        column.prop(settings, "edit_pose")
+        row = column.row(align=True)
+        row.prop(settings, "edit_first")
+        row.prop(settings, "edit_last")
+        row = column.row(align=True)
+        row.prop(settings, "edit_blend_frames")
+        row.prop(settings, "edit_weight")
+        box.operator("kagemusha.apply_edits", icon="NLA")
+        box = layout.box()
+        box.label(text="Another person's motion", icon="ARMATURE_DATA")
+        box.prop(settings, "bvh_path")
+        box.prop(settings, "mapping_path")
+        box.prop(settings, "in_place")
+        box.operator("kagemusha.retarget_bvh", icon="IMPORT")
+        box = layout.box()
+        box.label(text="Physics", icon="PHYSICS")
+        row = box.row(align=True)
+        row.prop(settings, "load_kg")
+        row.prop(settings, "load_site", text="")
+        row = box.row(align=True)
+        row.prop(settings, "mass_part")
+        row.prop(settings, "mass_kg")
+        box.prop(settings, "speed")
+        box.operator("kagemusha.simulate", icon="FORCE_FORCE")
+
+
+CLASSES = (KAGEMUSHA_PT_main, KAGEMUSHA_PT_build_info, KAGEMUSHA_PT_capture, KAGEMUSHA_PT_initial_pose,
+           KAGEMUSHA_PT_motion)

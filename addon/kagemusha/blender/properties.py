@@ -6,6 +6,19 @@ that comes next reads its folder from here.
 
 import bpy
 
+from ..core import edits
+
+
+def _pose_items(self, context):
+    # Blender keeps only references to the strings: cache the list.
+    if not _POSE_ITEMS:
+        for name, pose in sorted(edits.pose_library().items()):
+            _POSE_ITEMS.append((name, name.replace("_", " ").capitalize(), pose["description"]))
+    return _POSE_ITEMS
+
+
+_POSE_ITEMS = []
+
 
 class KagemushaSceneSettings(bpy.types.PropertyGroup):
     take_dir: bpy.props.StringProperty(
@@ -23,6 +36,33 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
     smoothing: bpy.props.FloatProperty(
         name="Smoothing", description="Temporal smoothing of the tracked motion, in frames (0: off)",
         default=1.0, min=0.0, max=10.0)
+
+    # Motion: edits
+    edit_file: bpy.props.StringProperty(
+        name="Edit File", description="Edit file (docs/motion.md); empty: use the pose below", subtype="FILE_PATH")
+    edit_pose: bpy.props.EnumProperty(name="Pose", description="Pose from the library", items=_pose_items)
+    edit_first: bpy.props.IntProperty(name="From", description="First frame of the edit", default=0, min=0)
+    edit_last: bpy.props.IntProperty(name="To", description="Last frame of the edit (0: every frame)", default=0, min=0)
+    edit_blend_frames: bpy.props.IntProperty(
+        name="Blend", description="Frames to fade the edit in and out", default=8, min=0, max=500)
+    edit_weight: bpy.props.FloatProperty(name="Weight", description="How far towards the pose", default=1.0,
+                                         min=0.0, max=1.0)
+    # Motion: retargeting
+    bvh_path: bpy.props.StringProperty(name="BVH", description="Recorded motion to put on the double",
+                                       subtype="FILE_PATH")
+    mapping_path: bpy.props.StringProperty(
+        name="Skeleton Map", description="Skeleton map JSON for skeletons kagemusha does not know (empty: detect)",
+        subtype="FILE_PATH")
+    in_place: bpy.props.BoolProperty(name="In Place", description="No travel: the root stays over its start")
+    # Motion: physics
+    load_kg: bpy.props.FloatProperty(name="Load (kg)", description="Carried load", default=0.0, min=0.0, max=200.0)
+    load_site: bpy.props.EnumProperty(name="Carried", items=(("hands", "In the Hands", "split between the hands"),
+                                                               ("back", "On the Back", "a backpack")))
+    mass_part: bpy.props.StringProperty(name="Part", description="Body part whose mass to change (e.g. left_forearm)")
+    mass_kg: bpy.props.FloatProperty(name="Mass (kg)", description="New mass of that part (0: unchanged)",
+                                     default=0.0, min=0.0, max=200.0)
+    speed: bpy.props.FloatProperty(name="Speed", description="Play the motion this much faster", default=1.0,
+                                   min=0.25, max=4.0)
 
 
 CLASSES = (KagemushaSceneSettings,)

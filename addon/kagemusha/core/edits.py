@@ -160,3 +160,32 @@ def apply_edits(native, manifest, edits, up):
     if not out:
         raise EditError(f"no edit touches the take's frames {first}..{last}: check the edits' 'frames'")
     return out
+
+
+# --- the same edit as a layer over the captured Action (Blender's NLA "Combine") --------
+
+def delta_keys(captured_keys, captured_locations, edited_keys, edited_locations):
+    """Per bone the rotation that turns the captured key into the edited one, q_c^-1 q_e
+    (w x y z), and the torso's location offset: what an NLA strip in Combine mode adds on
+    top of the captured motion (Blender multiplies quaternions and adds locations there)."""
+    deltas = {}
+    for bone, (frames, q_captured) in captured_keys.items():
+        frames_edited, q_edited = edited_keys[bone]
+        if not np.array_equal(frames, frames_edited):
+            raise EditError("captured and edited motions have different frames")
+        q = quaternion_multiply(quaternion_conjugate(q_captured), q_edited)
+        q *= np.where(q[:, :1] < 0, -1.0, 1.0)   # the short way round (w >= 0)
+        deltas[bone] = (frames, q)
+    return deltas, np.asarray(edited_locations, float) - np.asarray(captured_locations, float)
+
+
+def quaternion_conjugate(q):
+    return np.asarray(q, float) * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quaternion_multiply(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)

@@ -105,3 +105,18 @@ def part_directions(joints, toes):
         d = points[b] - points[a]
         out[part] = d / max(np.linalg.norm(d), 1e-12)
     return out
+
+
+def bvh_frame_time(path):
+    """Seconds per frame from a BVH header (for the Blender importer, which does not keep it)."""
+    with open(path, "r", encoding="utf-8", errors="replace") as handle:
+        for line in handle:
+            if line.strip().lower().startswith("frame time:"):
+                try:
+                    value = float(line.split(":", 1)[1])
+                except ValueError:
+                    break
+                if value > 0:
+                    return value
+                break
+    raise MocapError(f"{path}: no valid 'Frame Time:' line in the BVH header")

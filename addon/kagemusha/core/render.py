@@ -14,6 +14,8 @@ import tempfile
 import cv2
 import numpy as np
 
+from . import motion_takes
+
 ADDON_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SCRIPT = os.path.join(ADDON_ROOT, "kagemusha", "blender", "render_script.py")
 NAMED_COLOURS = {"grey": (128, 128, 128), "black": (0, 0, 0), "white": (255, 255, 255), "green": (0, 177, 64),
@@ -35,6 +37,9 @@ def render(native, take, output, view, background="color", colour="grey", image=
     """Render; returns a summary dict. `view`: {"source": True} or {"orbit", "elevation", "distance"} or
     {"calibration", "camera"}. Raises ValueError for choices that cannot work."""
     manifest = native.read_take(take)
+    if background == "plate" and not motion_takes.frames_follow_video(manifest):
+        raise ValueError("this take's motion was not filmed (it comes from %s): it has no plate; use --background "
+                         "color or image" % os.path.basename(manifest["source"]["path"]))
     if background == "plate" and not view.get("source"):
         raise ValueError("the source plate is only seen from the source camera; use --background color or image "
                          "for a new viewpoint (or render the source view)")

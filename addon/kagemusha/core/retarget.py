@@ -107,8 +107,6 @@ def bone_lengths(native, shape):
             lengths[child] = float(np.linalg.norm(points[child] - points[parent]))
     for name in TORSO_JOINTS:
         lengths["offset:" + name] = points[name] - points["hips"]
-    lengths["LeftLeg"] = float(np.linalg.norm(points["LeftLeg"] - points["LeftUpLeg"]))
-    lengths["RightLeg"] = float(np.linalg.norm(points["RightLeg"] - points["RightUpLeg"]))
     return lengths
 
 

@@ -1,0 +1,75 @@
+"""The three ways of changing a take's motion, as jobs: take in, new take out.
+
+Shared by `./kagemusha retarget|edit|simulate` and the Blender operators.
+Each returns a summary dict (also stored as the new take's stage record).
+"""
+import os
+import time
+
+import numpy as np
+
+from . import edits as edits_lib
+from . import mocap, motion_takes, retarget, skeletons
+
+
+def retarget_take(native, take, bvh_path, output, mapping_path=None, in_place=False, fps=None, progress=None):
+    started = time.monotonic()
+    manifest = native.read_take(take)
+    retarget.person_shape(manifest)
+    mapping = skeletons.load_map(mapping_path) if mapping_path else None
+    clip = mocap.load_bvh(bvh_path, fps=fps or manifest["fps"], mapping=mapping)
+    if progress:
+        progress(0.05, f"{os.path.basename(bvh_path)}: {clip.frames} frames, skeleton {clip.mapping['name']}")
+    settings = retarget.RetargetSettings(in_place=in_place)
+    result = retarget.retarget(native, manifest, clip, settings, progress=_scaled(progress, 0.05, 0.9))
+    placement = retarget.take_placement(native, manifest)
+    summary = {
+        "frames": len(result.poses), "fps": clip.fps, "skeleton": clip.mapping["name"],
+        # the person's leg length over the mocap subject's: the root's travel is scaled by it
+        "leg_ratio": round(result.scale / clip.mapping["unit_m"], 4),
+        "contact_fraction": [round(float(v), 3) for v in result.contacts.mean(axis=0)],
+        "foot_skate_cm_per_frame": round(retarget.foot_skate_cm(native, manifest["body_model"], result.poses,
+                                                                result.contacts, placement.up), 4),
+        "fit_rms_mm_median": round(float(np.median(result.fit_rms_m)) * 1000, 2),
+        "limit_violations": retarget.limit_violations(native, result.poses),
+    }
+    new = motion_takes.with_synthetic_frames(manifest, result.poses, clip.fps,
+                                             motion_takes.source_of_file(native, bvh_path, "bvh"))
+    for frame, (left, right) in zip(new["frames"], result.contacts):
+        frame["quality"]["flags"] += [f for f, on in (("contact_left", left), ("contact_right", right)) if on]
+    settings_record = {"bvh": os.path.abspath(bvh_path), "mapping": mapping_path or clip.mapping["name"],
+                       "in_place": in_place, "person_take": os.path.abspath(take)}
+    _finish(native, take, output, new, "retarget", settings_record, started, summary, progress)
+    return summary
+
+
+def edit_take(native, take, edits_path, output, progress=None):
+    started = time.monotonic()
+    manifest = native.read_take(take)
+    retarget.person_shape(manifest)
+    edits = edits_lib.load_edits(edits_path)
+    up = retarget.take_placement(native, manifest).up
+    if progress:
+        progress(0.1, f"applying {len(edits)} edit(s)")
+    edited = edits_lib.apply_edits(native, manifest, edits, up)
+    new = motion_takes.with_poses_on_video_frames(manifest, edited, "edited")
+    summary = {"edits": len(edits), "frames_edited": len(edited), "frames": len(manifest["frames"]),
+               "poses": sorted({e["name"] for e in edits})}
+    _finish(native, take, output, new, "edit", {"edits": os.path.abspath(edits_path)}, started, summary, progress)
+    return summary
+
+
+def _finish(native, take, output, manifest, stage, settings, started, summary, progress):
+    record = motion_takes.stage_record(native, stage, settings, time.monotonic() - started, summary)
+    motion_takes.add_stage(manifest, record)
+    if progress:
+        progress(0.95, "writing " + os.path.basename(os.path.abspath(output)))
+    motion_takes.write(native, take, output, manifest)
+    if progress:
+        progress(1.0, "done")
+
+
+def _scaled(progress, start, end):
+    if progress is None:
+        return None
+    return lambda fraction, message: progress(start + (end - start) * fraction, message)
