@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from . import edits as edits_lib
-from . import mocap, motion_takes, retarget, skeletons
+from . import mocap, motion_takes, physics, retarget, skeletons
 
 
 def retarget_take(native, take, bvh_path, output, mapping_path=None, in_place=False, fps=None, progress=None):
@@ -73,3 +73,42 @@ def _scaled(progress, start, end):
     if progress is None:
         return None
     return lambda fraction, message: progress(start + (end - start) * fraction, message)
+
+
+# --- physics ------------------------------------------------------------------------------
+
+def simulate_take(native, take, output, load_kg=0.0, load_site="hands", masses=None, speed=1.0, progress=None):
+    """Re-simulate the take's motion with a physically simulated double (kagemusha_native.simulate_motion):
+    changed part masses, a carried load, or a faster/slower motion."""
+    started = time.monotonic()
+    manifest = native.read_take(take)
+    shape = retarget.person_shape(manifest)
+    posed = motion_takes.posed_frames(manifest)
+    if len(posed) < 2:
+        raise ValueError("the take needs at least 2 posed frames to simulate: run './kagemusha capture' first")
+    if not 0.25 <= speed <= 4.0:
+        raise ValueError(f"--speed {speed}: use a factor between 0.25 and 4")
+    if load_kg < 0 or any(kg <= 0 for kg in (masses or {}).values()):
+        raise ValueError("masses and loads must be positive (kg)")
+    reference = [f["pose"] for f in posed]
+    if speed != 1.0:
+        reference = physics.resample_poses(reference, speed)
+    placement = retarget.take_placement(native, manifest)
+    settings = {"load_kg": float(load_kg), "load_site": load_site, "part_mass_kg": dict(masses or {}),
+                "up": list(placement.up), "floor_height": float(placement.floor)}
+    result = native.simulate_motion(shape, reference, manifest["fps"], settings, progress=_scaled(progress, 0.0, 0.9))
+    poses = [dict(p, confidence=1.0, source="physics") for p in result["poses"]]
+    summary = physics.summary(native, shape, reference, poses, placement, result)
+    summary.update({"frames": len(poses), "speed": speed, "load_kg": load_kg, "load_site": load_site,
+                    "part_mass_kg": dict(masses or {})})
+    if speed == 1.0:
+        new = motion_takes.with_poses_on_video_frames(manifest, {f["index"]: p for f, p in zip(posed, poses)},
+                                                      "simulated")
+    else:
+        new = motion_takes.with_synthetic_frames(manifest, poses, manifest["fps"], motion_takes.source_of_file(
+            native, os.path.join(take, "take.json"), "kagemusha-take"))
+    settings_record = {"load_kg": load_kg, "load_site": load_site, "part_mass_kg": dict(masses or {}),
+                       "speed": speed, "person_take": os.path.abspath(take)}
+    _finish(native, take, output, new, "simulate", settings_record, started, summary, progress)
+    return summary
+

@@ -45,16 +45,20 @@ class RetargetSettings:
     plant_weight: float = 30.0      # fit weight of a planted ankle (others 1)
     blend_frames: int = 3           # frames to ease a foot into and out of its plant
     contact_height: float = 0.06    # ankle this high above its rest height at most, x leg length
-    contact_speed: float = 0.55     # and this slow at most, leg lengths per second
+    contact_speed: float = 0.35     # and this slow at most, leg lengths per second
+    anchor_drift: float = 0.08      # a plant ends where the source foot has slid this far, x leg length
+    max_hip_drop: float = 0.06      # lower the hips at most this much to reach a plant, x leg length
+    plant_tolerance: float = 0.06   # m: a plant the fitted ankle misses by more is let go (joint limits)
 
 
 @dataclass
 class Retargeted:
     poses: list                 # take pose dicts, one per frame
-    contacts: np.ndarray        # (F,2) bool, left/right foot planted in the source
+    contacts: np.ndarray        # (F,2) bool, left/right foot on the floor in the source (detected there)
     targets: np.ndarray         # (F,14,3) the joints the fit aimed at
     scale: float                # captured leg length / source leg length (source units)
     fit_rms_m: np.ndarray       # (F,) joint residual of the fit
+    planted: np.ndarray = None  # (F,2) bool, the contacts held still (some are let go: see plant_feet)
 
 
 # --- the take's side ---------------------------------------------------------------
@@ -161,9 +165,10 @@ def rebuilt_targets(clip, placement, lengths, leg_ratio, settings):
         direction = src[child] - src[parent]
         direction /= np.maximum(np.linalg.norm(direction, axis=-1, keepdims=True), 1e-12)
         out[child] = out[parent] + direction * lengths[child]
-    # Stand on the floor: the lowest ankles sit at the person's ankle height.
-    ankle_heights = np.concatenate([out["LeftFoot"] @ up, out["RightFoot"] @ up])
-    lift = placement.floor + lengths["ankle_height"] - np.percentile(ankle_heights, 2)
+    # Stand on the floor: the lower ankle sits at the person's ankle height most of the time
+    # (a quartile, not the minimum: a kneeling or sliding foot dips below now and then).
+    lower_ankle = np.minimum(out["LeftFoot"] @ up, out["RightFoot"] @ up)
+    lift = placement.floor + lengths["ankle_height"] - np.percentile(lower_ankle, 25)
     return {k: v + lift * up for k, v in out.items()}
 
 
@@ -194,23 +199,47 @@ def foot_contacts(points, placement, fps, leg_length, ankle_height, settings):
 
 
 def plant_feet(points, contacts, placement, lengths, settings):
-    """Targets with each contact's ankle held at one point and the knees re-solved."""
+    """Targets with each contact's ankle held at one point and the knees re-solved.
+
+    A contact is split where the source foot slides away from its anchor (pivots, slides
+    in a dance), and a plant is let go where the leg cannot reach it without lowering
+    the hips more than `max_hip_drop`; `contacts` is updated to the plants kept."""
     points = {k: v.copy() for k, v in points.items()}
+    contacts = contacts.copy()
     up = placement.up
+    leg = lengths["LeftLeg"] + lengths["LeftFoot"]
     weights = np.zeros(contacts.shape)
     for s, (side, hip, knee, ankle) in enumerate(SIDES):
         toe = side + "_toe"
+        original = points[ankle].copy()
         for a, b in _runs(contacts[:, s]):
-            anchor = np.median(points[ankle][a:b], axis=0)
-            toe_offset = points[toe] - points[ankle]
-            for t, w in _plant_weights(a, b, len(contacts), settings.blend_frames):
-                points[ankle][t] = (1 - w) * points[ankle][t] + w * anchor
-                points[toe][t] = points[ankle][t] + toe_offset[t]
-                weights[t, s] = max(weights[t, s], w)
+            for c, d in _anchored_runs(original[a:b], settings.anchor_drift * leg, offset=a):
+                anchor = np.median(original[c:d], axis=0)
+                reach = lengths[knee] + lengths[ankle] + settings.max_hip_drop * leg
+                if np.linalg.norm(points[hip][c:d] - anchor, axis=1).max() > reach:
+                    contacts[c:d, s] = False
+                    continue
+                toe_offset = points[toe] - points[ankle]
+                for t, w in _plant_weights(c, d, len(contacts), settings.blend_frames):
+                    if w < weights[t, s]:
+                        continue
+                    points[ankle][t] = (1 - w) * original[t] + w * anchor
+                    points[toe][t] = points[ankle][t] + toe_offset[t]
+                    weights[t, s] = w
     _drop_hips_to_reach(points, lengths, up)
     for side, hip, knee, ankle in SIDES:
         points[knee] = _two_bone_knees(points[hip], points[ankle], points[knee], lengths[knee], lengths[ankle])
-    return points, weights
+    return points, weights, contacts
+
+
+def _anchored_runs(track, tolerance, offset):
+    """Split one contact into runs whose points stay within `tolerance` of the run's start."""
+    start = 0
+    for t in range(1, len(track) + 1):
+        if t == len(track) or np.linalg.norm(track[t] - track[start]) > tolerance:
+            if t - start >= 3:
+                yield offset + start, offset + t
+            start = t
 
 
 def retarget(native, manifest, clip, settings=None, progress=None):
@@ -221,14 +250,29 @@ def retarget(native, manifest, clip, settings=None, progress=None):
     lengths["ankle_height"] = ANKLE_HEIGHT_PER_STATURE * float(shape["height"])
     leg = lengths["LeftLeg"] + lengths["LeftFoot"]
     ratio = leg / source_leg_length(clip)
-    points = rebuilt_targets(clip, placement, lengths, ratio, settings)
-    contacts = foot_contacts(points, placement, clip.fps, leg, lengths["ankle_height"], settings)
-    weights = np.zeros(contacts.shape)
-    if settings.plant_feet and not settings.in_place:
-        points, weights = plant_feet(points, contacts, placement, lengths, settings)
-    targets = np.stack([points[name] for name in CMU_JOINTS], axis=1)
+    rebuilt = rebuilt_targets(clip, placement, lengths, ratio, settings)
+    detected = foot_contacts(rebuilt, placement, clip.fps, leg, lengths["ankle_height"], settings)
+    contacts = detected.copy()
+    planting = settings.plant_feet and not settings.in_place
+    for attempt in range(3 if planting else 1):
+        points, weights = rebuilt, np.zeros(contacts.shape)
+        if planting:
+            points, weights, contacts = plant_feet(rebuilt, contacts, placement, lengths, settings)
+            # a foot on the floor that cannot be held still still follows the source's foot closely
+            weights = np.maximum(weights, detected)
+        targets = np.stack([points[name] for name in CMU_JOINTS], axis=1)
+        poses, rms, ankles = _fit_frames(native, shape, targets, points, weights, settings,
+                                         progress if attempt == 0 else None)
+        missed = _unreached_plants(ankles, targets, contacts, settings.plant_tolerance)
+        if not missed.any():
+            break
+        contacts &= ~missed    # plants the body cannot reach within its joint limits: let them go
+    return Retargeted(poses, detected, targets, ratio, np.asarray(rms), contacts if planting else contacts & False)
+
+
+def _fit_frames(native, shape, targets, points, weights, settings, progress):
     feet = {side: foot_local_end(native, shape, side) for side in ("left", "right")}
-    poses, rms = [], []
+    poses, rms, ankles = [], [], []
     previous = None
     for t in range(len(targets)):
         joint_weights = np.ones(14)
@@ -241,9 +285,21 @@ def retarget(native, manifest, clip, settings=None, progress=None):
         previous = fit["pose"]
         poses.append(dict(fit["pose"], confidence=1.0, source="retarget"))
         rms.append(fit["rms_m"])
+        ankles.append([fit["joints"][J["LeftFoot"]], fit["joints"][J["RightFoot"]]])
         if progress and (t % 10 == 0 or t == len(targets) - 1):
             progress((t + 1) / len(targets), f"retargeting frame {t + 1}/{len(targets)}")
-    return Retargeted(poses, contacts, targets, ratio, np.asarray(rms))
+    return poses, rms, np.array(ankles, float)
+
+
+def _unreached_plants(ankles, targets, contacts, tolerance):
+    """(F,2): the plants (whole runs) where the fitted ankle missed its target by > tolerance."""
+    missed = np.zeros(contacts.shape, bool)
+    for s, joint in enumerate((J["LeftFoot"], J["RightFoot"])):
+        error = np.linalg.norm(ankles[:, s] - targets[:, joint], axis=1)
+        for a, b in _runs(contacts[:, s]):
+            if error[a:b].max() > tolerance:
+                missed[a:b, s] = True
+    return missed
 
 
 # --- the naive baseline: copy each bone's rotation -----------------------------------
