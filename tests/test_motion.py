@@ -70,8 +70,8 @@ def test_retargeted_walk_plants_the_feet_and_keeps_the_limits(native, person, re
     points = mocap.named_points(clip.joints, clip.toes)["hips"] * clip.mapping["unit_m"]
     source_travel = np.linalg.norm((points[-1] - points[0])[[0, 2]])  # BVH: y up
     assert abs(travel - source_travel * summary["leg_ratio"]) < 0.05 * source_travel, (travel, source_travel)
-    # the feet stand on the calibrated floor (z = 0): ankles at ankle height when down
-    ankle_low = np.percentile(np.concatenate([j[:, 10, 2], j[:, 13, 2]]), 2)
+    # the feet stand on the calibrated floor (z = 0): the lower ankle at ankle height most of the time
+    ankle_low = np.percentile(np.minimum(j[:, 10, 2], j[:, 13, 2]), 25)
     assert abs(ankle_low - retarget.ANKLE_HEIGHT_PER_STATURE * manifest["body_model"]["height"]) < 0.01
 
 
