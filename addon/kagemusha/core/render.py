@@ -94,7 +94,14 @@ def _encode(native, manifest, work, summary, output, background, fill, image):
             alpha = rgba[..., 3:4].astype(np.float32) / 255.0
             writer.write((base * (1 - alpha) + rgba[..., :3] * alpha).astype(np.uint8))
         writer.release()
+        os.chmod(temporary, 0o666 & ~_umask())   # mkstemp makes it private; a video is for everyone
         os.replace(temporary, output)
     finally:
         if os.path.exists(temporary):
             os.unlink(temporary)
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
