@@ -182,3 +182,57 @@ def test_motion_operators_in_blender(native, person, edited, retargeted_walk, bl
                              "--", person, edited_take, bvh, out], capture_output=True, text=True, env=env,
                             timeout=900)
     assert result.returncode == 0 and "MOTION OK" in result.stdout, (result.stdout + result.stderr)[-4000:]
+
+
+@pytest.fixture(scope="module")
+def simulated(native, person, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("simulate")
+    out = {}
+    for name, extra in (("plain", []), ("hands", ["--load-kg", "20", "--load-on", "hands"]),
+                        ("back", ["--load-kg", "20", "--load-on", "back"])):
+        result = run("simulate", person, "-o", str(folder / name), "-q", *extra, timeout=900)
+        assert result.returncode == 0, result.stderr[-3000:]
+        out[name] = (str(folder / name), json.loads(result.stdout))
+    return out
+
+
+def test_unchanged_physics_replays_the_motion(native, person, simulated):
+    take, summary = simulated["plain"]
+    assert native.validate_take(take) == []
+    manifest, source = native.read_take(take), native.read_take(person)
+    assert summary["joint_error_mm_mean"] < 50.0, summary
+    errors = np.linalg.norm(joints(native, manifest) - joints(native, source), axis=2).mean(axis=1) * 1000
+    assert abs(errors.mean() - summary["joint_error_mm_mean"]) < 0.5      # the summary says what the take holds
+    assert all("simulated" in f["quality"]["flags"] for f in manifest["frames"] if f.get("pose"))
+    assert manifest["source"] == source["source"]                          # same speed: still the video's frames
+
+
+def test_a_carried_load_changes_the_motion_plausibly(native, simulated):
+    plain, hands, back = (simulated[k][1] for k in ("plain", "hands", "back"))
+    # a person keeps their centre of mass over the feet: back with a load in front, forward with a backpack
+    assert hands["trunk_lean_deg"] < plain["trunk_lean_deg"] - 1.0, (hands, plain)
+    assert back["trunk_lean_deg"] > plain["trunk_lean_deg"] + 1.0, (back, plain)
+    # and sinks a little under 20 kg more
+    assert hands["pelvis_height_m"] < plain["pelvis_height_m"] - 0.002
+    assert hands["masses_kg"]["load"] == pytest.approx(20.0)
+
+
+def test_heavier_part_faster_motion_and_bad_input(native, person, simulated, tmp_path):
+    heavy = run("simulate", person, "-o", str(tmp_path / "heavy"), "-q", "--mass", "left_forearm=8")
+    assert heavy.returncode == 0, heavy.stderr[-2000:]
+    plain = native.read_take(simulated["plain"][0])
+    moved = np.linalg.norm(joints(native, native.read_take(str(tmp_path / "heavy")))[:, 4]
+                           - joints(native, plain)[:, 4], axis=1)
+    assert json.loads(heavy.stdout)["masses_kg"]["left_forearm"] == pytest.approx(8.0)
+    assert moved.max() > 0.005   # the left wrist moves differently with an 8 kg forearm
+    fast = run("simulate", person, "-o", str(tmp_path / "fast"), "-q", "--speed", "1.5")
+    assert fast.returncode == 0, fast.stderr[-2000:]
+    manifest = native.read_take(str(tmp_path / "fast"))
+    posed = len([f for f in native.read_take(person)["frames"] if f.get("pose")])
+    assert abs(len(manifest["frames"]) - (posed - 1) / 1.5 - 1) <= 1
+    assert manifest["source"]["codec"] == "kagemusha-take" and native.validate_take(str(tmp_path / "fast")) == []
+    for args, message in ((["--mass", "tail=3"], "tail"), (["--mass", "left_forearm=x"], "expected PART=KG"),
+                          (["--load-kg", "-5"], "positive"), (["--speed", "9"], "between 0.25 and 4")):
+        bad = run("simulate", person, "-o", str(tmp_path / "bad"), *args)
+        assert bad.returncode == 2 and message in bad.stderr, (args, bad.stderr)
+    assert not os.path.exists(tmp_path / "bad")

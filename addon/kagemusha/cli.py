@@ -232,6 +232,23 @@ def cmd_edit(args):
         native, args.take, args.edits, args.output, progress=ProgressLine(not args.quiet))})
 
 
+def cmd_simulate(args):
+    from kagemusha.core import motion_jobs
+
+    native = _native()
+    masses = {}
+    for item in args.mass or []:
+        part, _, kg = item.partition("=")
+        try:
+            masses[part] = float(kg)
+        except ValueError:
+            sys.stderr.write(f"kagemusha simulate: --mass {item}: expected PART=KG, e.g. left_forearm=3.5\n")
+            return EXIT_BAD_INPUT
+    return _motion_job("simulate", lambda: {"take": os.path.abspath(args.output), **motion_jobs.simulate_take(
+        native, args.take, args.output, load_kg=args.load_kg, load_site=args.load_on, masses=masses, speed=args.speed,
+        progress=ProgressLine(not args.quiet))})
+
+
 def cmd_poses(args):
     from kagemusha.core import edits
 
@@ -431,6 +448,17 @@ def build_parser():
     p.add_argument("-o", "--output", required=True, metavar="TAKE2")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=cmd_edit)
+
+    p = verbs.add_parser("simulate", help="re-simulate the take's motion with physics (mass, load, speed); new take")
+    p.add_argument("take")
+    p.add_argument("-o", "--output", required=True, metavar="TAKE2")
+    p.add_argument("--load-kg", type=float, default=0.0, metavar="KG", help="a carried load (default none)")
+    p.add_argument("--load-on", choices=["hands", "back"], default="hands", help="where the load is carried")
+    p.add_argument("--mass", action="append", metavar="PART=KG",
+                   help="a body part's new mass, e.g. left_forearm=3.5 (repeatable; parts as in the take)")
+    p.add_argument("--speed", type=float, default=1.0, help="play the motion this much faster (0.25..4)")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(run=cmd_simulate)
 
     p = verbs.add_parser("poses", help="list the pose library that edit files can name")
     p.set_defaults(run=cmd_poses)

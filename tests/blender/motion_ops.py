@@ -9,7 +9,8 @@ after `./kagemusha retarget --bvh BVH`. Checks, after Import Take as Double:
   and the evaluated bones then stand where EDITED's poses put the joints (<= 2 mm);
 * Retarget BVH reads the clip with Blender's own importer and gives the same
   motion as the headless command (joints within 5 mm), as a Replace strip,
-  and leaves no imported BVH armature behind.
+  and leaves no imported BVH armature behind;
+* Simulate (20 kg on the back) adds its Replace strip on "KM Physics".
 Prints "MOTION OK".
 """
 import json
@@ -98,4 +99,11 @@ errors = [worst_mm(bone_joints(armature, f), model_joints(retargeted, f))
           for f in range(0, len(retargeted["frames"]), 10)]
 print("retarget via Blender's importer vs headless: worst %.2f mm over %d frames" % (max(errors), len(errors)))
 assert max(errors) < 5.0, errors
+# --- physics: the operator runs the native simulation (blocking under -b) ----------------------
+settings.load_kg = 20.0
+settings.load_site = "back"
+assert bpy.ops.kagemusha.simulate() == {"FINISHED"}
+physics = tracks["KM Physics"].strips[0]
+assert physics.blend_type == "REPLACE" and physics.action.name == "KM Physics"
+print("physics strip: %d..%d" % tuple(physics.action.frame_range))
 print("MOTION OK")

@@ -14,7 +14,7 @@ import os
 import bpy
 import numpy as np
 
-from ..core import double, edits, jobs, mocap, retarget, skeletons
+from ..core import double, edits, jobs, mocap, motion_jobs, retarget, skeletons
 from ..core import motion_takes
 from .double_ops import ACTION_NAME, action_from_keys, build_action
 from .initial_pose_ops import ARMATURE_NAME, _bone_axes, _native_and_take
@@ -236,4 +236,82 @@ class KAGEMUSHA_OT_retarget_bvh(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (KAGEMUSHA_OT_apply_edits, KAGEMUSHA_OT_retarget_bvh)
+class KAGEMUSHA_OT_simulate(bpy.types.Operator):
+    """Re-simulate the double's captured motion with physics (MuJoCo): a carried load, a part's
+    new mass, a faster or slower motion; the result is a Replace strip on 'KM Physics' (Esc cancels)"""
+
+    bl_idname = "kagemusha.simulate"
+    bl_label = "Simulate"
+
+    _job = None
+    _timer = None
+
+    def _start(self, context):
+        native, take, manifest = _native_and_take(self, context)
+        armature = double_armature(self) if manifest is not None else None
+        if armature is None:
+            return None
+        settings = context.scene.kagemusha
+        masses = {settings.mass_part: settings.mass_kg} if settings.mass_part and settings.mass_kg > 0 else {}
+        self._manifest, self._native = manifest, native
+        options = {"load_kg": settings.load_kg, "load_site": settings.load_site, "masses": masses,
+                   "speed": settings.speed}
+
+        def work(progress):
+            return motion_jobs.simulate_motion(native, manifest, progress=progress, **options)
+
+        return jobs.BackgroundJob(work, name="kagemusha simulate").start()
+
+    def execute(self, context):  # blocking: background mode and scripts
+        job = self._start(context)
+        if job is None:
+            return {"CANCELLED"}
+        job.wait()
+        return self._finish(context, job)
+
+    def invoke(self, context, event):
+        if bpy.app.background:
+            return self.execute(context)
+        self._job = self._start(context)
+        if self._job is None:
+            return {"CANCELLED"}
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.25, window=context.window)
+        wm.progress_begin(0, 100)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type == "ESC":
+            self._job.cancel()
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        fraction, message = self._job.progress
+        context.window_manager.progress_update(int(fraction * 100))
+        context.workspace.status_text_set(f"Kagemusha simulate {fraction * 100:.0f}%: {message}  (Esc to cancel)")
+        if not self._job.done:
+            return {"PASS_THROUGH"}
+        context.window_manager.event_timer_remove(self._timer)
+        context.window_manager.progress_end()
+        context.workspace.status_text_set(None)
+        return self._finish(context, self._job)
+
+    def _finish(self, context, job):
+        if job.error is not None:
+            self.report({"ERROR"}, f"Kagemusha simulate failed: {job.error}")
+            return {"CANCELLED"}
+        armature = bpy.data.objects.get(ARMATURE_NAME)
+        if armature is None:
+            self.report({"ERROR"}, "Kagemusha: the double was removed while simulating")
+            return {"CANCELLED"}
+        motion, summary = job.result
+        add_motion_strip(armature, motion, TRACK_PHYSICS, "KM Physics")
+        self.report({"INFO"}, "Kagemusha: simulated %d frames on '%s': %.1f mm from the input on average, trunk "
+                    "lean %+.1f deg, pelvis %+.0f mm" % (
+                        summary["frames"], TRACK_PHYSICS, summary["joint_error_mm_mean"],
+                        summary["trunk_lean_deg"] - summary["trunk_lean_deg_reference"],
+                        1000 * (summary["pelvis_height_m"] - summary["pelvis_height_m_reference"])))
+        return {"FINISHED"}
+
+
+CLASSES = (KAGEMUSHA_OT_apply_edits, KAGEMUSHA_OT_retarget_bvh, KAGEMUSHA_OT_simulate)

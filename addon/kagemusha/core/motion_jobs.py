@@ -79,15 +79,26 @@ def _scaled(progress, start, end):
 
 def simulate_take(native, take, output, load_kg=0.0, load_site="hands", masses=None, speed=1.0, progress=None):
     """Re-simulate the take's motion with a physically simulated double (kagemusha_native.simulate_motion):
-    changed part masses, a carried load, or a faster/slower motion."""
+    changed part masses, a carried load, or a faster/slower motion. Writes the new take."""
     started = time.monotonic()
     manifest = native.read_take(take)
+    new, summary = simulate_motion(native, manifest, load_kg, load_site, masses, speed, progress,
+                                   source_take=os.path.join(take, "take.json"))
+    settings_record = {"load_kg": load_kg, "load_site": load_site, "part_mass_kg": dict(masses or {}),
+                       "speed": speed, "person_take": os.path.abspath(take)}
+    _finish(native, take, output, new, "simulate", settings_record, started, summary, progress)
+    return summary
+
+
+def simulate_motion(native, manifest, load_kg=0.0, load_site="hands", masses=None, speed=1.0, progress=None,
+                    source_take=None):
+    """(new manifest, summary): the simulated motion, in memory (the Blender operator's job)."""
     shape = retarget.person_shape(manifest)
     posed = motion_takes.posed_frames(manifest)
     if len(posed) < 2:
         raise ValueError("the take needs at least 2 posed frames to simulate: run './kagemusha capture' first")
     if not 0.25 <= speed <= 4.0:
-        raise ValueError(f"--speed {speed}: use a factor between 0.25 and 4")
+        raise ValueError(f"speed {speed}: use a factor between 0.25 and 4")
     if load_kg < 0 or any(kg <= 0 for kg in (masses or {}).values()):
         raise ValueError("masses and loads must be positive (kg)")
     reference = [f["pose"] for f in posed]
@@ -105,10 +116,7 @@ def simulate_take(native, take, output, load_kg=0.0, load_site="hands", masses=N
         new = motion_takes.with_poses_on_video_frames(manifest, {f["index"]: p for f, p in zip(posed, poses)},
                                                       "simulated")
     else:
-        new = motion_takes.with_synthetic_frames(manifest, poses, manifest["fps"], motion_takes.source_of_file(
-            native, os.path.join(take, "take.json"), "kagemusha-take"))
-    settings_record = {"load_kg": load_kg, "load_site": load_site, "part_mass_kg": dict(masses or {}),
-                       "speed": speed, "person_take": os.path.abspath(take)}
-    _finish(native, take, output, new, "simulate", settings_record, started, summary, progress)
-    return summary
-
+        source = motion_takes.source_of_file(native, source_take, "kagemusha-take") if source_take else \
+            {"path": manifest["source"]["path"], "codec": "kagemusha-take"}
+        new = motion_takes.with_synthetic_frames(manifest, poses, manifest["fps"], source)
+    return new, summary
