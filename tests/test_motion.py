@@ -236,3 +236,14 @@ def test_heavier_part_faster_motion_and_bad_input(native, person, simulated, tmp
         bad = run("simulate", person, "-o", str(tmp_path / "bad"), *args)
         assert bad.returncode == 2 and message in bad.stderr, (args, bad.stderr)
     assert not os.path.exists(tmp_path / "bad")
+
+
+def test_in_place_keeps_the_root_over_its_start(native, person, shared_data, tmp_path):
+    out = str(tmp_path / "in_place")
+    result = run("retarget", person, "--bvh", str(shared_data / "mocap" / "cmu_02_01_walk.bvh"), "-o", out, "-q",
+                 "--in-place")
+    assert result.returncode == 0, result.stderr[-2000:]
+    j = joints(native, native.read_take(out))
+    hips = 0.5 * (j[:, 8] + j[:, 11])
+    assert np.linalg.norm(hips[:, :2] - hips[0, :2], axis=1).max() < 0.05
+    assert np.ptp(hips[:, 2]) > 0.01      # the walk's bounce is kept

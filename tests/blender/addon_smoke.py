@@ -187,6 +187,9 @@ def check_panel(args):
         check(bpy.types.KAGEMUSHA_PT_build_info.poll(bpy.context), "build info sub-panel is shown")
         info = " ".join(text for _, text, _ in draw_panel("KAGEMUSHA_PT_build_info"))
         check(all(key in info for key in loader_status().build_info), f"build info panel: {info}")
+        for panel in ("KAGEMUSHA_PT_capture", "KAGEMUSHA_PT_initial_pose", "KAGEMUSHA_PT_motion"):
+            buttons = [idname for kind, idname, _ in draw_panel(panel) if kind == "operator"]
+            check(buttons and all(operator_registered(op) for op in buttons), f"{panel} buttons {buttons} registered")
 
 
 def set_preferences_path(path):
