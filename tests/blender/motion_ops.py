@@ -94,15 +94,25 @@ assert len(bpy.data.objects) == objects_before, "the imported BVH armature was l
 strip = tracks["KM Retarget"].strips[0]
 assert strip.blend_type == "REPLACE"
 tracks["KM Edits"].mute = True
+camera = bpy.data.objects["KagemushaSourceCamera"].data
+assert camera.show_background_images and camera.background_images[0].clip is not None  # the captured video
 retargeted = kn.read_take(retargeted_take)
 errors = [worst_mm(bone_joints(armature, f), model_joints(retargeted, f))
           for f in range(0, len(retargeted["frames"]), 10)]
 print("retarget via Blender's importer vs headless: worst %.2f mm over %d frames" % (max(errors), len(errors)))
 assert max(errors) < 5.0, errors
+# --- a retargeted take imports as a double of its own, without a video behind the camera -------
+movie_clips = len(bpy.data.movieclips)
+settings.take_dir = retargeted_take
+assert bpy.ops.kagemusha.import_take() == {"FINISHED"}
+assert not camera.show_background_images and len(bpy.data.movieclips) == movie_clips
+armature = bpy.data.objects["KagemushaBody"]
 # --- physics: the operator runs the native simulation (blocking under -b) ----------------------
 settings.load_kg = 20.0
 settings.load_site = "back"
 assert bpy.ops.kagemusha.simulate() == {"FINISHED"}
+tracks = armature.animation_data.nla_tracks
+assert [t.name for t in tracks] == ["KM Capture", "KM Physics"], [t.name for t in tracks]
 physics = tracks["KM Physics"].strips[0]
 assert physics.blend_type == "REPLACE" and physics.action.name == "KM Physics"
 print("physics strip: %d..%d" % tuple(physics.action.frame_range))

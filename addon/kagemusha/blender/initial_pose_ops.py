@@ -14,7 +14,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Vector
 
-from ..core import native_loader, rig, views
+from ..core import motion_takes, native_loader, rig, views
 
 ARMATURE_NAME = "KagemushaBody"
 CAMERA_NAME = "KagemushaSourceCamera"
@@ -131,7 +131,8 @@ def build_source_camera(context, manifest):
     scene.render.resolution_x, scene.render.resolution_y = width, height
     scene.camera = obj
     video = manifest["source"]["path"]
-    if os.path.isfile(video):
+    # A retargeted or retimed take was not filmed: its source is a BVH or another take, no plate.
+    if os.path.isfile(video) and motion_takes.frames_follow_video(manifest):
         clip = bpy.data.movieclips.load(video, check_existing=True)
         data.show_background_images = True
         bg = data.background_images[0] if data.background_images else data.background_images.new()
@@ -139,6 +140,8 @@ def build_source_camera(context, manifest):
         bg.clip = clip
         # Clip frame 1 is source frame 0.
         bg.clip_user.frame_current = scene.frame_current + 1
+    else:
+        data.show_background_images = False
     return obj
 
 
