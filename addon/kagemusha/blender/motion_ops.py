@@ -230,8 +230,8 @@ class KAGEMUSHA_OT_retarget_bvh(bpy.types.Operator):
         finally:
             wm.progress_end()
         context.scene.frame_start, context.scene.frame_end = int(frames.min()), int(frames.max())
-        self.report({"INFO"}, "Kagemusha: %s (%s) on '%s': %d frames, left/right foot on the floor %d%% / %d%% of the time"
-                    % (os.path.basename(path), clip.mapping["name"], TRACK_RETARGET, len(result.poses),
+        self.report({"INFO"}, "Kagemusha: %s (%s) on '%s': %d frames, left/right foot on the floor "
+                    "%d%% / %d%% of the time" % (os.path.basename(path), clip.mapping["name"], TRACK_RETARGET, len(result.poses),
                        100 * result.contacts[:, 0].mean(), 100 * result.contacts[:, 1].mean()))
         return {"FINISHED"}
 
