@@ -22,6 +22,13 @@ find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs videoio objdete
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(OpenEXR REQUIRED)
+find_package(mujoco 2.2 REQUIRED)
+# Debian's libmujoco-dev 2.2.2 lists /usr/include/libqhull_r/ as an include
+# directory without shipping it, and CMake refuses imported targets that name
+# missing paths; the MuJoCo headers themselves live in /usr/include/mujoco.
+get_target_property(_mujoco_includes mujoco::mujoco INTERFACE_INCLUDE_DIRECTORIES)
+list(FILTER _mujoco_includes EXCLUDE REGEX "libqhull_r")
+set_target_properties(mujoco::mujoco PROPERTIES INTERFACE_INCLUDE_DIRECTORIES "${_mujoco_includes}")
 
 if(KAGEMUSHA_BUILD_TESTS)
   enable_testing()

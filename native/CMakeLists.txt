@@ -44,12 +44,13 @@ add_library(kagemusha_core STATIC
   src/initialise/centre_lines.cpp
   src/initialise/part_ekf.cpp
   src/initialise/initial_pose.cpp
+  src/motion/physics.cpp
 )
 target_include_directories(kagemusha_core PUBLIC
   ${CMAKE_CURRENT_SOURCE_DIR}/include
   ${CMAKE_CURRENT_BINARY_DIR}/generated)
 target_link_libraries(kagemusha_core PUBLIC
-  Eigen3::Eigen ${OpenCV_LIBS} nlohmann_json::nlohmann_json OpenEXR::OpenEXR)
+  Eigen3::Eigen ${OpenCV_LIBS} nlohmann_json::nlohmann_json OpenEXR::OpenEXR mujoco::mujoco)
 target_compile_options(kagemusha_core PRIVATE ${KAGEMUSHA_WARNINGS})
 target_compile_definitions(kagemusha_core PUBLIC EIGEN_MPL2_ONLY)
 

@@ -4,7 +4,7 @@ set(Python_EXECUTABLE ${KAGEMUSHA_PYTHON})
 find_package(Python 3.11 EXACT REQUIRED COMPONENTS Interpreter Development.Module)
 find_package(pybind11 2.6 CONFIG REQUIRED)
 
-pybind11_add_module(kagemusha_native MODULE module.cpp conversions.cpp bind_initialise.cpp bind_track.cpp)
+pybind11_add_module(kagemusha_native MODULE module.cpp conversions.cpp bind_initialise.cpp bind_track.cpp bind_motion.cpp)
 target_link_libraries(kagemusha_native PRIVATE kagemusha_core)
 target_compile_options(kagemusha_native PRIVATE ${KAGEMUSHA_WARNINGS})
 target_compile_definitions(kagemusha_native PRIVATE

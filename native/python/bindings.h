@@ -4,6 +4,7 @@
 
 void bind_initialise(pybind11::module_& m);
 void bind_track(pybind11::module_& m);
+void bind_motion(pybind11::module_& m);
 
 #include "kagemusha/model/body_model.h"
 

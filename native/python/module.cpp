@@ -239,4 +239,5 @@ PYBIND11_MODULE(kagemusha_native, m) {
   bind_take(m);
   bind_initialise(m);
   bind_track(m);
+  bind_motion(m);
 }
