@@ -1,6 +1,8 @@
 """Small rotation helpers shared by the retargeting and camera code (numpy only)."""
 import numpy as np
 
+from kagemusha.core.rig import swing  # noqa: F401  (the scripts that import this put addon/ on sys.path)
+
 # BVH files are +Y up, +Z forward; Blender is +Z up and the MakeHuman actor faces -Y.
 # (x, y, z)_bvh -> (x, -z, y)_blender is a proper rotation (+90 deg about X).
 BVH_TO_BLENDER = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -10,23 +12,6 @@ def normalized(v):
     v = np.asarray(v, dtype=float)
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return v / np.where(n < 1e-12, 1.0, n)
-
-
-def swing(a, b):
-    """Smallest rotation matrix turning direction a into direction b (Rodrigues)."""
-    a, b = normalized(a), normalized(b)
-    axis = np.cross(a, b)
-    s, c = np.linalg.norm(axis), float(np.dot(a, b))
-    if s < 1e-9:
-        if c > 0:
-            return np.eye(3)
-        # opposite directions: half turn about any axis perpendicular to a
-        helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        axis = normalized(np.cross(a, helper))
-        return 2.0 * np.outer(axis, axis) - np.eye(3)
-    k = axis / s
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * kx + (1 - c) * (kx @ kx)
 
 
 def look_at_rotation(eye, target, up=(0.0, 0.0, 1.0)):

@@ -18,6 +18,7 @@ from ..core import double, edits, jobs, mocap, motion_jobs, retarget, skeletons
 from ..core import motion_takes
 from .double_ops import ACTION_NAME, action_from_keys, build_action
 from .initial_pose_ops import ARMATURE_NAME, _bone_axes, _native_and_take
+from .job_operator import BackgroundJobOperator
 
 TRACK_CAPTURE = "KM Capture"
 TRACK_EDITS = "KM Edits"
@@ -27,6 +28,13 @@ MOTION_ERRORS = (ValueError, edits.EditError, mocap.MocapError, skeletons.Skelet
 
 
 # --- NLA plumbing ---------------------------------------------------------------------
+
+def _take_and_double(operator, context):
+    """(native, take folder, manifest, the double's armature); the armature None after reporting why."""
+    native, take, manifest = _native_and_take(operator, context)
+    armature = double_armature(operator) if manifest is not None else None
+    return native, take, manifest, armature
+
 
 def double_armature(operator):
     armature = bpy.data.objects.get(ARMATURE_NAME)
@@ -169,8 +177,7 @@ class KAGEMUSHA_OT_apply_edits(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        native, take, manifest = _native_and_take(self, context)
-        armature = double_armature(self) if manifest is not None else None
+        native, take, manifest, armature = _take_and_double(self, context)
         if armature is None:
             return {"CANCELLED"}
         settings = context.scene.kagemusha
@@ -207,8 +214,7 @@ class KAGEMUSHA_OT_retarget_bvh(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        native, take, manifest = _native_and_take(self, context)
-        armature = double_armature(self) if manifest is not None else None
+        native, take, manifest, armature = _take_and_double(self, context)
         if armature is None:
             return {"CANCELLED"}
         settings = context.scene.kagemusha
@@ -236,24 +242,20 @@ class KAGEMUSHA_OT_retarget_bvh(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class KAGEMUSHA_OT_simulate(bpy.types.Operator):
+class KAGEMUSHA_OT_simulate(BackgroundJobOperator, bpy.types.Operator):
     """Re-simulate the double's captured motion with physics (MuJoCo): a carried load, a part's
     new mass, a faster or slower motion; the result is a Replace strip on 'KM Physics' (Esc cancels)"""
 
     bl_idname = "kagemusha.simulate"
     bl_label = "Simulate"
+    job_label = "simulate"
 
-    _job = None
-    _timer = None
-
-    def _start(self, context):
-        native, take, manifest = _native_and_take(self, context)
-        armature = double_armature(self) if manifest is not None else None
+    def start_job(self, context):
+        native, take, manifest, armature = _take_and_double(self, context)
         if armature is None:
             return None
         settings = context.scene.kagemusha
         masses = {settings.mass_part: settings.mass_kg} if settings.mass_part and settings.mass_kg > 0 else {}
-        self._manifest, self._native = manifest, native
         options = {"load_kg": settings.load_kg, "load_site": settings.load_site, "masses": masses,
                    "speed": settings.speed}
 
@@ -262,44 +264,7 @@ class KAGEMUSHA_OT_simulate(bpy.types.Operator):
 
         return jobs.BackgroundJob(work, name="kagemusha simulate").start()
 
-    def execute(self, context):  # blocking: background mode and scripts
-        job = self._start(context)
-        if job is None:
-            return {"CANCELLED"}
-        job.wait()
-        return self._finish(context, job)
-
-    def invoke(self, context, event):
-        if bpy.app.background:
-            return self.execute(context)
-        self._job = self._start(context)
-        if self._job is None:
-            return {"CANCELLED"}
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.25, window=context.window)
-        wm.progress_begin(0, 100)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
-
-    def modal(self, context, event):
-        if event.type == "ESC":
-            self._job.cancel()
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        fraction, message = self._job.progress
-        context.window_manager.progress_update(int(fraction * 100))
-        context.workspace.status_text_set(f"Kagemusha simulate {fraction * 100:.0f}%: {message}  (Esc to cancel)")
-        if not self._job.done:
-            return {"PASS_THROUGH"}
-        context.window_manager.event_timer_remove(self._timer)
-        context.window_manager.progress_end()
-        context.workspace.status_text_set(None)
-        return self._finish(context, self._job)
-
-    def _finish(self, context, job):
-        if job.error is not None:
-            self.report({"ERROR"}, f"Kagemusha simulate failed: {job.error}")
-            return {"CANCELLED"}
+    def finish_job(self, context, job):
         armature = bpy.data.objects.get(ARMATURE_NAME)
         if armature is None:
             self.report({"ERROR"}, "Kagemusha: the double was removed while simulating")

@@ -19,6 +19,7 @@ import os
 import numpy as np
 
 from . import rig
+from .json_files import load_json
 
 FORMAT = "kagemusha-edits"
 FORMAT_VERSION = 1
@@ -37,14 +38,7 @@ def pose_library():
 
 
 def load_edits(path):
-    try:
-        with open(path, "r", encoding="utf-8") as handle:
-            data = json.load(handle)
-    except FileNotFoundError:
-        raise EditError(f"{path}: edit file not found") from None
-    except (OSError, ValueError) as error:
-        raise EditError(f"{path}: not a readable JSON edit file ({error})") from None
-    return validate_edits(data, path)
+    return validate_edits(load_json(path, "edit file", EditError), path)
 
 
 def validate_edits(data, origin="edits"):

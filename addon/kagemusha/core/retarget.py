@@ -315,7 +315,7 @@ def naive_copy(native, manifest, clip):
     offsets = {}
     for part, direction in clip.zero_directions.items():
         rest = _unit(np.subtract(bones[part]["tail"], bones[part]["head"]))
-        offsets[part] = _swing(zero_frame @ rest, A @ direction) @ zero_frame
+        offsets[part] = rig.swing(zero_frame @ rest, A @ direction) @ zero_frame
     unit, up = clip.mapping["unit_m"], placement.up
     hips = named_points(clip.joints, clip.toes)["hips"] @ A.T
     ankle_height = ANKLE_HEIGHT_PER_STATURE * float(shape["height"])
@@ -438,18 +438,3 @@ def _snap_to_axis(v):
     i = int(np.argmax(np.abs(v)))
     axis[i] = np.sign(v[i])
     return axis
-
-
-def _swing(a, b):
-    a, b = _unit(a), _unit(b)
-    axis = np.cross(a, b)
-    s, c = np.linalg.norm(axis), float(a @ b)
-    if s < 1e-9:
-        if c > 0:
-            return np.eye(3)
-        helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        k = _unit(np.cross(a, helper))
-        return 2.0 * np.outer(k, k) - np.eye(3)
-    k = axis / s
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * K + (1 - c) * (K @ K)

@@ -103,3 +103,22 @@ def bone_transforms_to_pose(transforms, bone_axes, torso_head, world):
         G = REST.T @ axes
         pose["joints"][part] = rotation_vector(G @ transforms[part][0] @ G.T).tolist()
     return pose
+
+
+def swing(a, b):
+    """Smallest rotation matrix turning direction a into direction b (Rodrigues)."""
+    a = np.asarray(a, float) / max(np.linalg.norm(a), 1e-12)
+    b = np.asarray(b, float) / max(np.linalg.norm(b), 1e-12)
+    axis = np.cross(a, b)
+    s, c = np.linalg.norm(axis), float(np.dot(a, b))
+    if s < 1e-9:
+        if c > 0:
+            return np.eye(3)
+        # opposite directions: half turn about any axis perpendicular to a
+        helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        k = np.cross(a, helper)
+        k /= np.linalg.norm(k)
+        return 2.0 * np.outer(k, k) - np.eye(3)
+    k = axis / s
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * K + (1 - c) * (K @ K)

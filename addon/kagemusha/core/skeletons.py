@@ -14,10 +14,11 @@ The maps for the CMU conversions and the iClone motion dummy ship in
 kagemusha/data/skeletons; users write their own for other skeletons.
 """
 import glob
-import json
 import os
 
 import numpy as np
+
+from .json_files import load_json
 
 FORMAT = "kagemusha-skeleton-map"
 FORMAT_VERSION = 1
@@ -31,14 +32,7 @@ class SkeletonMapError(ValueError):
 
 
 def load_map(path):
-    try:
-        with open(path, "r", encoding="utf-8") as handle:
-            data = json.load(handle)
-    except FileNotFoundError:
-        raise SkeletonMapError(f"{path}: skeleton map not found") from None
-    except (OSError, ValueError) as error:
-        raise SkeletonMapError(f"{path}: not a readable JSON skeleton map ({error})") from None
-    return validate_map(data, path)
+    return validate_map(load_json(path, "skeleton map", SkeletonMapError), path)
 
 
 def validate_map(data, origin):
