@@ -105,8 +105,10 @@ def simulate_motion(native, manifest, load_kg=0.0, load_site="hands", masses=Non
     if speed != 1.0:
         reference = physics.resample_poses(reference, speed)
     placement = retarget.take_placement(native, manifest)
+    # The floor is left to the simulation, fitted to where the reference's own feet stand: a tracked
+    # foot a few centimetres off the calibrated floor would otherwise stand in it or on air.
     settings = {"load_kg": float(load_kg), "load_site": load_site, "part_mass_kg": dict(masses or {}),
-                "up": list(placement.up), "floor_height": float(placement.floor)}
+                "up": list(placement.up)}
     result = native.simulate_motion(shape, reference, manifest["fps"], settings, progress=_scaled(progress, 0.0, 0.9))
     poses = [dict(p, confidence=1.0, source="physics") for p in result["poses"]]
     summary = physics.summary(native, shape, reference, poses, placement, result)

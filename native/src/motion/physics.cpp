@@ -572,6 +572,18 @@ class Simulation {
       qpos_[i] = model_->jnt_qposadr[joint];
       dof_[i] = model_->jnt_dofadr[joint];
     }
+    for (int f = 0; f < 2; ++f) {
+      sole_[f] = mj_name2id(model_.get(), mjOBJ_GEOM, (std::string(part_name(kFeet[f])) + "_sole").c_str());
+      if (sole_[f] < 0) throw Error(std::string("MuJoCo model lacks the sole of ") + part_name(kFeet[f]));
+    }
+  }
+
+  // A foot the reference has in the air does not touch the floor: captured
+  // and retargeted swing feet often skim it by a centimetre, and a sole that
+  // catches there holds the leg back (friction) however the hip pulls.
+  void set_foot_contacts(const std::array<double, 2>& stance) {
+    constexpr double kSwing = 0.05;
+    for (int f = 0; f < 2; ++f) model_->geom_contype[sole_[f]] = stance[f] > kSwing ? 1 : 0;
   }
 
   mjModel* model() const { return model_.get(); }
@@ -606,6 +618,7 @@ class Simulation {
   std::unique_ptr<mjModel, ModelDeleter> model_;
   std::unique_ptr<mjData, DataDeleter> data_;
   std::array<int, kPartCount> body_{}, qpos_{}, dof_{};
+  std::array<int, 2> sole_{};
 };
 
 std::string xml_for(const BodyShape& shape, const MassModel& masses, const PhysicsSettings& settings,
@@ -1430,7 +1443,9 @@ PhysicsResult simulate_motion(const BodyShape& shape, const std::vector<BodyPose
       report_progress(progress, 0.02 + 0.98 * static_cast<double>(frame) / static_cast<double>(n), "physics: simulating");
     }
     if (step >= total_steps) break;
-    controller.apply(track.at(t));
+    const ReferenceSample sample = track.at(t);
+    sim.set_foot_contacts(sample.stance);
+    controller.apply(sample);
     mj_step(sim.model(), sim.data());
     check_state(sim, t);
     force_sum += controller.last_force().norm();
