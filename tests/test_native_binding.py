@@ -113,3 +113,12 @@ def test_user_mattes_are_imported(native, shared_data, tmp_path):
         a = native.read_mask(tmp_path / "auto" / "masks" / f"{i:06d}.png")
         b = native.read_mask(tmp_path / "imported" / "masks" / f"{i:06d}.png")
         assert np.array_equal(a, b)
+
+
+def test_progress_callbacks_that_return_nothing_go_on_and_false_cancels(native):
+    standing = [{"root_position": [0.0, 0.95, 0.0], "root_rotation": [0.0, 0.0, 0.0], "joints": {}}] * 12
+    fractions = []
+    result = native.simulate_motion(None, standing, 30.0, {}, progress=lambda f, message: fractions.append(f))
+    assert len(result["poses"]) == 12 and fractions and fractions[-1] == pytest.approx(1.0)
+    with pytest.raises(native.Cancelled):
+        native.simulate_motion(None, standing, 30.0, {}, progress=lambda f, message: False)

@@ -100,7 +100,7 @@ void bind_initialise(py::module_& m) {
         "Where the silhouette database is cached ($KAGEMUSHA_DATABASE overrides).");
   m.def(
       "load_database",
-      [](const std::string& path, std::function<bool(double, const std::string&)> progress) {
+      [](const std::string& path, const py::object& progress) {
         const ProgressCallback callback = python::python_progress(progress);
         py::gil_scoped_release release;
         return load_or_build_database(path, callback);
@@ -110,7 +110,7 @@ void bind_initialise(py::module_& m) {
   m.def(
       "estimate_take_initial_pose",
       [](const fs::path& take, const fs::path& output, const std::string& database, double height, int stride,
-         double confident, bool run_ekf, std::function<bool(double, const std::string&)> progress) {
+         double confident, bool run_ekf, const py::object& progress) {
         InitialPoseJobOptions o;
         o.take = take;
         o.output_take = output;

@@ -27,18 +27,6 @@ PhysicsSettings settings_arg(const py::dict& settings) {
   }
 }
 
-// progress(fraction, message) with the GIL held; None or a true result goes
-// on, a false one cancels. (A std::function<bool(...)> argument would turn
-// a None result into false.)
-ProgressCallback progress_arg(const py::object& progress) {
-  if (progress.is_none()) return {};
-  return [progress](double fraction, const std::string& message) {
-    py::gil_scoped_acquire acquire;
-    const py::object result = progress(fraction, message);
-    return result.is_none() || py::bool_(result);
-  };
-}
-
 std::vector<BodyPose> poses_arg(const std::vector<py::object>& poses) {
   std::vector<BodyPose> out;
   out.reserve(poses.size());
@@ -102,7 +90,7 @@ void bind_motion(py::module_& m) {
         const BodyShape s = python::shape_arg(shape);
         const std::vector<BodyPose> reference = poses_arg(poses);
         const PhysicsSettings physics = settings_arg(settings);
-        const ProgressCallback callback = progress_arg(progress);
+        const ProgressCallback callback = python::python_progress(progress);
         PhysicsResult r;
         {
           py::gil_scoped_release release;

@@ -284,7 +284,7 @@ void bind_track(py::module_& m) {
   m.def(
       "texture_take",
       [](const std::filesystem::path& take, const std::string& output, int size, int stride, int hold_out_every,
-         const python::PythonProgress& progress) {
+         const py::object& progress) {
         TextureJobOptions o;
         o.take = take;
         o.output_take = output;
@@ -307,7 +307,7 @@ void bind_track(py::module_& m) {
       "track_take",
       [](const std::filesystem::path& take, const std::string& output, double smoothing, bool recovery,
          double lost_iou, const py::dict& settings, double work_person_size, bool refine_widths, bool use_detections,
-         const python::PythonProgress& progress) {
+         const py::object& progress) {
         TrackingJobOptions o;
         o.take = take;
         o.output_take = output;

@@ -69,12 +69,12 @@ cv::Mat array_to_mat(const py::array_t<uint8_t, py::array::c_style | py::array::
   return view.clone();
 }
 
-ProgressCallback python_progress(const PythonProgress& progress) {
-  if (!progress) return {};
+ProgressCallback python_progress(const pybind11::object& progress) {
+  if (progress.is_none()) return {};
   return [&progress](double f, const std::string& msg) {
     pybind11::gil_scoped_acquire acquire;
-    pybind11::object r = pybind11::cast(progress(f, msg));
-    return r.is_none() ? true : r.cast<bool>();
+    const pybind11::object r = progress(f, msg);
+    return r.is_none() || pybind11::bool_(r);
   };
 }
 

@@ -19,9 +19,11 @@ nlohmann::json python_to_json(const pybind11::handle& value);
 pybind11::array_t<uint8_t> mat_to_array(const cv::Mat& mat);
 cv::Mat array_to_mat(const pybind11::array_t<uint8_t, pybind11::array::c_style | pybind11::array::forcecast>& array);
 
-// A job's progress callback that calls a Python callable (taking the GIL for
-// the call; a None result means "go on"). `progress` must outlive the job.
-using PythonProgress = std::function<bool(double, const std::string&)>;
-ProgressCallback python_progress(const PythonProgress& progress);
+// A job's progress callback that calls a Python callable progress(fraction,
+// message), taking the GIL for the call; None or a true result goes on, a
+// false one cancels. Taken as an object, not a std::function<bool(...)>,
+// whose conversion would read a None result as false. `progress` must outlive
+// the job.
+ProgressCallback python_progress(const pybind11::object& progress);
 
 }  // namespace kagemusha::python

@@ -166,7 +166,7 @@ void bind_silhouettes(py::module_& m) {
       [](const fs::path& video, const fs::path& output, const std::string& frames, const std::string& clean_plate,
          const std::string& mattes, const std::string& calibration, const std::string& camera, const std::string& mode,
          int work_long_side, bool refine_boundary, const std::string& segmenter_model, int key_frames,
-         double min_difference, std::function<bool(double, const std::string&)> progress) {
+         double min_difference, const py::object& progress) {
         const SilhouetteJobOptions o = silhouette_options(video, output, frames, clean_plate, mattes, calibration,
                                                           camera, mode, work_long_side, refine_boundary,
                                                           segmenter_model, key_frames, min_difference);
