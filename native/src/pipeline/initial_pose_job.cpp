@@ -9,18 +9,13 @@
 #include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/util/errors.h"
+#include "kagemusha/util/statistics.h"
 #include "kagemusha/util/timing.h"
 #include "kagemusha/version.h"
 
 namespace kagemusha {
 namespace fs = std::filesystem;
 namespace {
-
-double median(std::vector<double> v) {
-  if (v.empty()) return 0.0;
-  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2), v.end());
-  return v[v.size() / 2];
-}
 
 nlohmann::json pose_record(const InitialPose& r, const BodyPose& world_pose, double confidence) {
   nlohmann::json pose = pose_to_json(world_pose);

@@ -10,11 +10,12 @@
 #include "kagemusha/acquire/video_source.h"
 #include "kagemusha/initialise/initial_pose.h"
 #include "kagemusha/pipeline/take_update.h"
-#include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/mesh_io.h"
+#include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/track/shape_refinement.h"
 #include "kagemusha/util/errors.h"
+#include "kagemusha/util/statistics.h"
 #include "kagemusha/util/timing.h"
 
 namespace kagemusha {
@@ -62,12 +63,6 @@ double long_side_of_mask(const cv::Mat& mask) {
 }
 
 double pose_confidence(double iou) { return std::clamp((iou - 0.3) / 0.5, 0.0, 1.0); }
-
-double median_of(std::vector<double> v) {
-  if (v.empty()) return 0.0;
-  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2), v.end());
-  return v[v.size() / 2];
-}
 
 // What the tracker made of one frame.
 struct FrameResult {
@@ -277,7 +272,7 @@ void record_results(Take& take, std::vector<FrameResult>& results, int anchor, c
     ++rep.frames;
   }
   rep.iou_mean = ious.empty() ? 0.0 : std::accumulate(ious.begin(), ious.end(), 0.0) / ious.size();
-  rep.iou_median = median_of(ious);
+  rep.iou_median = median(ious);
 }
 
 nlohmann::json tracking_settings(const TrackingJobOptions& o) {

@@ -12,6 +12,7 @@
 #include "kagemusha/model/joint_fit.h"
 #include "kagemusha/model/rasterizer.h"
 #include "kagemusha/util/errors.h"
+#include "kagemusha/util/statistics.h"
 
 namespace kagemusha {
 namespace {
@@ -185,12 +186,6 @@ MaskField mask_field(const cv::Mat& mask) {
     for (size_t i = 0; i < c.size(); i += 3) f.contour.emplace_back(c[i].x, c[i].y);
   }
   return f;
-}
-
-double median_of(std::vector<double> v) {
-  if (v.empty()) return 0.0;
-  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2), v.end());
-  return v[v.size() / 2];
 }
 
 // Indices into cmu_joints() of the hips (LeftUpLeg, RightUpLeg).
@@ -605,7 +600,7 @@ TrackStep FlowTracker::track(const TrackerFrame& frame, const BodyPose* detectio
   velocity_ = pose_difference(pose, pose_);
   pose_ = pose;
   step.pose = pose_;
-  step.flow_residual = median_of(objective.stats.flow_residuals);
+  step.flow_residual = median(objective.stats.flow_residuals);
   step.iou = silhouette_iou(pose_, frame);
   previous_ = current;
   previous_mask_ = eroded_mask(frame.mask);
