@@ -14,7 +14,7 @@ import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(REPO, "addon"))
-from kagemusha.core import mocap, retarget  # noqa: E402
+from kagemusha.core import mocap, physics, retarget, rig  # noqa: E402
 
 KAGEMUSHA = [sys.executable, os.path.join(REPO, "kagemusha")]
 
@@ -215,6 +215,15 @@ def test_a_carried_load_changes_the_motion_plausibly(native, simulated):
     # and sinks a little under 20 kg more (2-5 mm: the pelvis assist takes part of the weight, docs/motion.md)
     assert hands["pelvis_height_m"] < plain["pelvis_height_m"] - 0.001
     assert hands["masses_kg"]["load"] == pytest.approx(20.0)
+    # the box Blender shows: in front of the body when carried, behind it as a backpack, none unloaded
+    for name, side in (("hands", 1.0), ("back", -1.0)):
+        manifest = native.read_take(simulated[name][0])
+        load = physics.carried_load(native, manifest)
+        poses = [f["pose"] for f in manifest["frames"] if f.get("pose")]
+        forward = np.array([rig.rotation_matrix(p["root_rotation"])[:, 2] @ (c - p["root_position"])
+                            for p, c in zip(poses, load["locations"])])
+        assert load["site"] == name and len(load["frames"]) == len(poses) and np.all(side * forward > 0.05)
+    assert physics.carried_load(native, native.read_take(simulated["plain"][0])) is None
 
 
 def test_heavier_part_faster_motion_and_bad_input(native, person, simulated, tmp_path):

@@ -10,7 +10,7 @@ import time
 import bpy
 import numpy as np
 
-from ..core import double, rig, views
+from ..core import double, physics, rig, views
 from .initial_pose_ops import (ARMATURE_NAME, _bone_axes, _native_and_take, build_armature, build_source_camera,
                                set_camera)
 
@@ -104,6 +104,44 @@ def _fcurve(action, path, index, group, frames, values):
     curve.update()
 
 
+LOAD_NAME = "KagemushaLoad"
+
+
+def build_load(context, native, manifest):
+    """The carried load of a simulated take as an animated box (none for other takes)."""
+    old = bpy.data.objects.get(LOAD_NAME)
+    if old is not None:
+        bpy.data.objects.remove(old, do_unlink=True)
+    load = physics.carried_load(native, manifest)
+    if load is None:
+        return None
+    data = bpy.data.meshes.new(LOAD_NAME)
+    x, y, z = load["size"] / 2          # body axes: across, up, front-to-back
+    corners = [(sx * x, sy * y, sz * z) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
+    faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    data.from_pydata(corners, [], faces)
+    obj = bpy.data.objects.new(LOAD_NAME, data)
+    context.scene.collection.objects.link(obj)
+    material = bpy.data.materials.get(LOAD_NAME) or bpy.data.materials.new(LOAD_NAME)
+    material.diffuse_color = (0.55, 0.4, 0.25, 1.0)     # cardboard, also in Workbench's material colour
+    material.use_nodes = True
+    bsdf = material.node_tree.nodes.get("Principled BSDF")
+    if bsdf is not None:
+        bsdf.inputs["Base Color"].default_value = (0.55, 0.4, 0.25, 1.0)
+    data.materials.append(material)
+    world = rig.blender_from_take_world(manifest)
+    obj.rotation_mode = "QUATERNION"
+    action = bpy.data.actions.new(LOAD_NAME)
+    obj.animation_data_create().action = action
+    quaternions = double.continuous_quaternions(
+        np.array([double.quaternion_wxyz(world @ R) for R in load["rotations"]]))
+    for axis in range(3):
+        _fcurve(action, "location", axis, LOAD_NAME, load["frames"], (load["locations"] @ world.T)[:, axis])
+    for axis in range(4):
+        _fcurve(action, "rotation_quaternion", axis, LOAD_NAME, load["frames"], quaternions[:, axis])
+    return obj
+
+
 class KAGEMUSHA_OT_import_take(bpy.types.Operator):
     bl_idname = "kagemusha.import_take"
     bl_label = "Import Take as Double"
@@ -124,6 +162,7 @@ class KAGEMUSHA_OT_import_take(bpy.types.Operator):
             mesh = build_mesh(context, native, take, manifest, armature)
             wm.progress_update(2)
             action, frames = build_action(armature, manifest)
+            build_load(context, native, manifest)
             wm.progress_update(3)
             build_source_camera(context, manifest)
         except (ValueError, native.Error) as exc:

@@ -71,7 +71,7 @@ def motion_keys(manifest, bone_axes, torso_head):
             rotations[name].append(quaternion_wxyz(rotation))
             if location is not None:
                 locations.append(location)
-    keys = {name: (np.array(frames, float), _continuous(np.array(q))) for name, q in rotations.items()}
+    keys = {name: (np.array(frames, float), continuous_quaternions(np.array(q))) for name, q in rotations.items()}
     return keys, np.array(locations, float)
 
 
@@ -95,7 +95,7 @@ def quaternion_wxyz(R):
     return q / np.linalg.norm(q)
 
 
-def _continuous(quaternions):
+def continuous_quaternions(quaternions):
     """Flip signs so neighbouring keys are on the same side (no spin when Blender interpolates)."""
     q = quaternions.copy()
     for n in range(1, len(q)):

@@ -67,3 +67,46 @@ def summary(native, shape, reference, simulated, placement, result):
             "masses_kg": result.get("masses_kg", {}),
             "mean_assist_force_n": result.get("mean_assist_force_n"),
             "simulation_seconds": round(float(result.get("seconds", 0.0)), 2)}
+
+
+def carried_load(native, manifest):
+    """The load of a simulated take, as a box to show in Blender, or None.
+
+    {"site", "size" (3, metres: across, up, front-to-back), "frames", "locations" (n x 3) and
+    "rotations" (n x 3 x 3, box axes = the torso's) in the take's world}. Same box and place as
+    the simulation's (native/src/motion/physics.cpp): between the hands' grips, or against the
+    upper back."""
+    stage = next((s for s in manifest.get("stages", []) if s["name"] == "simulate"), None)
+    if not stage or not stage["settings"].get("load_kg"):
+        return None
+    shape = manifest["body_model"]
+    height = float(shape["height"])
+    bones = {b["name"]: b for b in native.body_rest_bones(shape)}
+    torso_length = float(np.linalg.norm(np.subtract(bones["torso"]["tail"], bones["torso"]["head"])))
+    torso_depth = float(shape["parts"]["torso"]["radius_z"])
+    hand_length = float(np.linalg.norm(np.subtract(bones["left_hand"]["tail"], bones["left_hand"]["head"])))
+    site = stage["settings"].get("load_site", "hands")
+    frames, locations, rotations = [], [], []
+    for frame in manifest["frames"]:
+        pose = frame.get("pose")
+        if not pose:
+            continue
+        R = rig.rotation_matrix(pose["root_rotation"])
+        if site == "back":
+            size = np.array([0.18, 0.24, 0.10]) * height
+            centre = np.asarray(pose["root_position"], float) + R @ [0.0, 0.62 * torso_length,
+                                                                     -(torso_depth + size[2] / 2)]
+        else:
+            joints = np.asarray(native.model_joints(pose, shape), float)
+            grips = [joints[w] + 0.25 * hand_length * _unit(joints[w] - joints[e]) for w, e in ((4, 3), (7, 6))]
+            size = np.array([max(np.linalg.norm(grips[0] - grips[1]), 0.1 * height), 0.14 * height, 0.14 * height])
+            centre = 0.5 * (grips[0] + grips[1])
+        frames.append(frame["index"])
+        locations.append(centre)
+        rotations.append(R)
+    return {"site": site, "size": size, "frames": np.array(frames, float), "locations": np.array(locations),
+            "rotations": np.array(rotations), "kg": float(stage["settings"]["load_kg"])}
+
+
+def _unit(v):
+    return v / max(np.linalg.norm(v), 1e-12)
