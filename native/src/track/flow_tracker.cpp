@@ -49,6 +49,12 @@ double huber_weight(double normalised, double threshold) {
   return a <= threshold ? 1.0 : threshold / a;
 }
 
+// Huber cost of a residual already divided by its sigma (what huber_weight reweights).
+double huber_cost(double normalised, double threshold) {
+  const double a = std::abs(normalised);
+  return a <= threshold ? 0.5 * a * a : threshold * a - 0.5 * threshold * threshold;
+}
+
 // A point on a part's surface, in the part's frame, with its outward normal
 // (radial from the bone, which is exact for the capsule's sides).
 struct SurfacePoint {
@@ -339,7 +345,7 @@ class FrameObjective {
     void add(Part part, const Eigen::Vector3d& X, const Eigen::Vector3d& direction, double r, double sigma,
              double threshold, double weight) {
       const double u = std::abs(r / sigma);
-      cost += weight * (u <= threshold ? 0.5 * u * u : threshold * u - 0.5 * threshold * threshold);
+      cost += weight * huber_cost(u, threshold);
       if (ne) ne->add(make_row(blocks, part, X, direction), r, weight / (sigma * sigma) * huber_weight(u, threshold));
     }
   };
@@ -373,7 +379,7 @@ class FrameObjective {
       const Eigen::Vector3d r = (joints[j] - hips) - detected_[j];
       for (int axis = 0; axis < 3; ++axis) {
         const double u = std::abs(r[axis] / sigma);
-        acc.cost += detection_weight_ * (u <= cfg_.huber ? 0.5 * u * u : cfg_.huber * u - 0.5 * cfg_.huber * cfg_.huber);
+        acc.cost += detection_weight_ * huber_cost(u, cfg_.huber);
         if (!acc.ne) continue;
         // d(joint - hips): the joint's row minus the mean of the hips' rows.
         const Eigen::Vector3d e = Eigen::Vector3d::Unit(axis);
