@@ -46,7 +46,7 @@ class RetargetSettings:
     blend_frames: int = 3           # frames to ease a foot into and out of its plant
     contact_height: float = 0.06    # ankle this high above its rest height at most, x leg length
     contact_speed: float = 0.35     # and this slow at most, leg lengths per second
-    anchor_drift: float = 0.08      # a plant ends where the source foot has slid this far, x leg length
+    anchor_drift: float = 0.12      # a plant ends where the source foot has slid this far, x leg length
     max_hip_drop: float = 0.06      # lower the hips at most this much to reach a plant, x leg length
     plant_tolerance: float = 0.06   # m: a plant the fitted ankle misses by more is let go (joint limits)
 
@@ -198,12 +198,14 @@ def foot_contacts(points, placement, fps, leg_length, ankle_height, settings):
     return np.stack(contacts, axis=1)
 
 
-def plant_feet(points, contacts, placement, lengths, settings):
+def plant_feet(points, contacts, placement, lengths, settings, anchors=None):
     """Targets with each contact's ankle held at one point and the knees re-solved.
 
     A contact is split where the source foot slides away from its anchor (pivots, slides
     in a dance), and a plant is let go where the leg cannot reach it without lowering
-    the hips more than `max_hip_drop`; `contacts` is updated to the plants kept."""
+    the hips more than `max_hip_drop`; `contacts` is updated to the plants kept.
+    `anchors` (F,2,3, NaN where unset) replaces a run's anchor, e.g. by where the fitted
+    foot could actually be."""
     points = {k: v.copy() for k, v in points.items()}
     contacts = contacts.copy()
     up = placement.up
@@ -214,7 +216,9 @@ def plant_feet(points, contacts, placement, lengths, settings):
         original = points[ankle].copy()
         for a, b in _runs(contacts[:, s]):
             for c, d in _anchored_runs(original[a:b], settings.anchor_drift * leg, offset=a):
-                anchor = np.median(original[c:d], axis=0)
+                given = None if anchors is None else anchors[c:d, s]
+                source = given if given is not None and np.isfinite(given).all() else original[c:d]
+                anchor = np.median(source, axis=0)
                 reach = lengths[knee] + lengths[ankle] + settings.max_hip_drop * leg
                 if np.linalg.norm(points[hip][c:d] - anchor, axis=1).max() > reach:
                     contacts[c:d, s] = False
@@ -254,10 +258,11 @@ def retarget(native, manifest, clip, settings=None, progress=None):
     detected = foot_contacts(rebuilt, placement, clip.fps, leg, lengths["ankle_height"], settings)
     contacts = detected.copy()
     planting = settings.plant_feet and not settings.in_place
-    for attempt in range(3 if planting else 1):
+    anchors = np.full(contacts.shape + (3,), np.nan)
+    for attempt in range(4 if planting else 1):
         points, weights = rebuilt, np.zeros(contacts.shape)
         if planting:
-            points, weights, contacts = plant_feet(rebuilt, contacts, placement, lengths, settings)
+            points, weights, contacts = plant_feet(rebuilt, contacts, placement, lengths, settings, anchors)
             # a foot on the floor that cannot be held still still follows the source's foot closely
             weights = np.maximum(weights, detected)
         targets = np.stack([points[name] for name in CMU_JOINTS], axis=1)
@@ -266,7 +271,11 @@ def retarget(native, manifest, clip, settings=None, progress=None):
         missed = _unreached_plants(ankles, targets, contacts, settings.plant_tolerance)
         if not missed.any():
             break
-        contacts &= ~missed    # plants the body cannot reach within its joint limits: let them go
+        # A plant the joint limits cannot reach is moved once to where the fitted foot
+        # could be (still held still there); missed again, it is let go.
+        retry = missed & ~np.isfinite(anchors[..., 0])
+        anchors[retry] = ankles[retry]
+        contacts &= ~(missed & ~retry)
     return Retargeted(poses, detected, targets, ratio, np.asarray(rms), contacts if planting else contacts & False)
 
 
