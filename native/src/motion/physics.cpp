@@ -909,7 +909,11 @@ PreparedReference prepare_reference(const BodyShape& shape, const std::vector<Bo
     const BodyPose& ref = reference[k];
     BodyPose pose = carry ? with_carrying_arms(ref) : ref;
     if (balance) {
-      const Eigen::Vector3d target = centre_of_mass(nominal, forward_kinematics(shape, ref));
+      // Aim between where the unloaded body's centre of mass was and where the
+      // load puts it without leaning: the trunk takes back balance_share of it.
+      const Eigen::Vector3d unloaded = centre_of_mass(nominal, forward_kinematics(shape, ref));
+      const Eigen::Vector3d loaded = centre_of_mass(actual, forward_kinematics(shape, pose));
+      const Eigen::Vector3d target = loaded + settings.balance_share * (unloaded - loaded);
       pitch = balancing_pitch(shape, actual, pose, target, up, pitch);
       pose = with_trunk_pitch(pose, pitch);
     }
@@ -1268,12 +1272,14 @@ void PhysicsSettings::validate() const {
   require(std::isfinite(root_assist) && root_assist >= 0 && root_assist <= 20,
           "root_assist must be in [0, 20], got " + num(root_assist));
   require(std::isfinite(friction) && friction > 0 && friction <= 5, "friction must be in (0, 5], got " + num(friction));
+  require(std::isfinite(balance_share) && balance_share >= 0 && balance_share <= 1,
+          "balance_share must be in [0, 1], got " + num(balance_share));
 }
 
 const std::vector<std::string>& physics_setting_names() {
   static const std::vector<std::string> names = {
       "total_mass_kg", "part_mass_kg", "inertia_scale", "load_kg", "load_site", "carry_pose", "balance",
-      "up",            "floor_height", "timestep",      "gain_scale", "root_assist", "friction"};
+      "up",            "floor_height", "timestep",      "gain_scale", "root_assist", "friction", "balance_share"};
   return names;
 }
 
@@ -1324,6 +1330,7 @@ PhysicsSettings physics_settings_from_json(const nlohmann::json& j) {
     else if (key == "load_kg") s.load_kg = number_setting(v, key);
     else if (key == "carry_pose") s.carry_pose = bool_setting(v, key);
     else if (key == "balance") s.balance = bool_setting(v, key);
+    else if (key == "balance_share") s.balance_share = number_setting(v, key);
     else if (key == "timestep") s.timestep = number_setting(v, key);
     else if (key == "gain_scale") s.gain_scale = number_setting(v, key);
     else if (key == "root_assist") s.root_assist = number_setting(v, key);

@@ -55,6 +55,12 @@ struct PhysicsSettings {
   // Lean the trunk so body + load keep the unloaded body's centre of mass
   // over the ground (see simulate_motion).
   bool balance = true;
+  // How much of the load's shift of the centre of mass the trunk's lean takes
+  // back (0..1). People also move their hips and shorten their steps; gait
+  // studies of carried loads of this size report trunk leans of roughly half
+  // what the trunk alone would need (5-10 degrees for 20-30 % of body weight),
+  // so half is the default; the assist makes up the rest.
+  double balance_share = 0.5;
   // Zero: the reference's mean torso axis, snapped onto the nearest
   // coordinate axis when within 25 degrees of it.
   Eigen::Vector3d up = Eigen::Vector3d::Zero();
