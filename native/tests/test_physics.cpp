@@ -198,6 +198,24 @@ TEST(PhysicsSimulation, LoadInTheHandsLeansTheTrunkBackAndLowersThePelvis) {
   EXPECT_GT(mean(free.pelvis_height_m) - mean(backpack.pelvis_height_m), 0.0005);
 }
 
+TEST(PhysicsSimulation, TheTrunksShareOfTheBalanceScalesTheLean) {
+  const BodyShape shape = BodyShape::standard_adult(1.70);
+  const auto reference = hold(shape, 0.25, 1.0);
+  PhysicsSettings s;
+  s.load_kg = 20;
+  const auto pitch_with_share = [&](double share) {
+    s.balance_share = share;
+    return mean(simulate_motion(shape, reference, kFps, s).balance_pitch_rad);
+  };
+  const double none = pitch_with_share(0.0), half = pitch_with_share(0.5), all = pitch_with_share(1.0);
+  EXPECT_NEAR(none, 0.0, 1e-9) << "share 0: the trunk does not lean";
+  EXPECT_LT(all, half);
+  EXPECT_LT(half, -2 * kPi / 180);
+  EXPECT_NEAR(half / all, 0.5, 0.1) << "the lean is about proportional to the share";
+  s.balance_share = 1.5;
+  EXPECT_THROW(simulate_motion(shape, reference, kFps, s), InputError);
+}
+
 TEST(PhysicsSimulation, NothingChangedMeansNoBalanceCorrection) {
   const BodyShape shape = BodyShape::standard_adult(1.70);
   PhysicsSettings s;
