@@ -201,14 +201,18 @@ void bind_take(py::module_& m) {
   m.def("validate_take", &validate_take_folder, py::arg("path"), "Problems with a take folder (empty list: valid).");
   m.def(
       "write_derived_take",
-      [](const fs::path& source_dir, const fs::path& target_dir, const py::dict& manifest) {
-        const Take take = take_from_json(python_to_json(manifest), target_dir.string() + "/take.json");
+      [](const fs::path& source_dir, const fs::path& target_dir, const py::dict& manifest, const std::string& stage,
+         const py::dict& settings, double seconds, const py::dict& summary) {
+        Take take = take_from_json(python_to_json(manifest), target_dir.string() + "/take.json");
+        record_stage(take, stage, python_to_json(settings), seconds, python_to_json(summary));
         py::gil_scoped_release release;
         write_derived_take(source_dir, target_dir, take);
       },
-      py::arg("source"), py::arg("target"), py::arg("manifest"),
-      "Write a take made from SOURCE (an edited, retargeted or simulated motion) atomically as TARGET: the "
-      "manifest is validated, the source's mesh and textures are carried over (its masks only where frames use them).");
+      py::arg("source"), py::arg("target"), py::arg("manifest"), py::arg("stage"), py::arg("settings"),
+      py::arg("seconds"), py::arg("summary"),
+      "Write a take made from SOURCE (an edited, retargeted or simulated motion) atomically as TARGET, with the "
+      "stage that made it recorded: the manifest is validated, the source's mesh and textures are carried over "
+      "(its masks only where frames use them).");
   m.def(
       "read_mask", [](const fs::path& path) { return mat_to_array(read_mask_png(path)); }, py::arg("path"),
       "A stored mask as an HxW uint8 array of 0/255.");

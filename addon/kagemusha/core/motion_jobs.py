@@ -22,14 +22,13 @@ def retarget_take(native, take, bvh_path, output, mapping_path=None, in_place=Fa
         progress(0.05, f"{os.path.basename(bvh_path)}: {clip.frames} frames, skeleton {clip.mapping['name']}")
     settings = retarget.RetargetSettings(in_place=in_place)
     result = retarget.retarget(native, manifest, clip, settings, progress=_scaled(progress, 0.05, 0.9))
-    placement = retarget.take_placement(native, manifest)
     summary = {
         "frames": len(result.poses), "fps": clip.fps, "skeleton": clip.mapping["name"],
         # the person's leg length over the mocap subject's: the root's travel is scaled by it
         "leg_ratio": round(result.scale / clip.mapping["unit_m"], 4),
         "contact_fraction": [round(float(v), 3) for v in result.contacts.mean(axis=0)],
         "foot_skate_cm_per_frame": round(retarget.foot_skate_cm(native, manifest["body_model"], result.poses,
-                                                                result.contacts, placement.up), 4),
+                                                                result.contacts, result.placement.up), 4),
         "fit_rms_mm_median": round(float(np.median(result.fit_rms_m)) * 1000, 2),
         "limit_violations": retarget.limit_violations(native, result.poses),
     }
@@ -60,11 +59,9 @@ def edit_take(native, take, edits_path, output, progress=None):
 
 
 def _finish(native, take, output, manifest, stage, settings, started, summary, progress):
-    record = motion_takes.stage_record(native, stage, settings, time.monotonic() - started, summary)
-    motion_takes.add_stage(manifest, record)
     if progress:
         progress(0.95, "writing " + os.path.basename(os.path.abspath(output)))
-    motion_takes.write(native, take, output, manifest)
+    motion_takes.write(native, take, output, manifest, stage, settings, time.monotonic() - started, summary)
     if progress:
         progress(1.0, "done")
 
@@ -93,7 +90,7 @@ def simulate_take(native, take, output, load_kg=0.0, load_site="hands", masses=N
 def simulate_motion(native, manifest, load_kg=0.0, load_site="hands", masses=None, speed=1.0, progress=None,
                     source_take=None):
     """(new manifest, summary): the simulated motion, in memory (the Blender operator's job)."""
-    shape = retarget.person_shape(manifest)
+    retarget.person_shape(manifest)
     posed = motion_takes.posed_frames(manifest)
     if len(posed) < 2:
         raise ValueError("the take needs at least 2 posed frames to simulate: run './kagemusha capture' first")
@@ -104,14 +101,8 @@ def simulate_motion(native, manifest, load_kg=0.0, load_site="hands", masses=Non
     reference = [f["pose"] for f in posed]
     if speed != 1.0:
         reference = physics.resample_poses(reference, speed)
-    placement = retarget.take_placement(native, manifest)
-    # The floor is left to the simulation, fitted to where the reference's own feet stand: a tracked
-    # foot a few centimetres off the calibrated floor would otherwise stand in it or on air.
-    settings = {"load_kg": float(load_kg), "load_site": load_site, "part_mass_kg": dict(masses or {}),
-                "up": list(placement.up)}
-    result = native.simulate_motion(shape, reference, manifest["fps"], settings, progress=_scaled(progress, 0.0, 0.9))
-    poses = [dict(p, confidence=1.0, source="physics") for p in result["poses"]]
-    summary = physics.summary(native, shape, reference, poses, placement, result)
+    poses, summary = simulate_poses(native, manifest, reference, load_kg, load_site, masses,
+                                    _scaled(progress, 0.0, 0.9))
     summary.update({"frames": len(poses), "speed": speed, "load_kg": load_kg, "load_site": load_site,
                     "part_mass_kg": dict(masses or {})})
     if speed == 1.0:
@@ -122,3 +113,16 @@ def simulate_motion(native, manifest, load_kg=0.0, load_site="hands", masses=Non
             {"path": manifest["source"]["path"], "codec": "kagemusha-take"}
         new = motion_takes.with_synthetic_frames(manifest, poses, manifest["fps"], source)
     return new, summary
+
+
+def simulate_poses(native, manifest, reference, load_kg=0.0, load_site="hands", masses=None, progress=None):
+    """(simulated poses, summary) for `reference` poses at the take's frame rate, in its world."""
+    placement = retarget.take_placement(native, manifest)
+    # The floor is left to the simulation, fitted to where the reference's own feet stand: a tracked
+    # foot a few centimetres off the calibrated floor would otherwise stand in it or on air.
+    settings = {"load_kg": float(load_kg), "load_site": load_site, "part_mass_kg": dict(masses or {}),
+                "up": list(placement.up)}
+    result = native.simulate_motion(manifest["body_model"], reference, manifest["fps"], settings, progress=progress)
+    summary = physics.summary(result)
+    summary["seconds_per_motion_second"] = round(result["seconds"] / (len(reference) / manifest["fps"]), 3)
+    return [dict(p, confidence=1.0, source="physics") for p in result["poses"]], summary

@@ -9,7 +9,6 @@ changed speed), `source` names where the motion came from (`codec` "bvh" or
 flag `synthetic_motion` (docs/take-format.md, "Derived takes").
 """
 import copy
-import datetime
 import os
 
 DERIVED_CODECS = ("bvh", "kagemusha-take")
@@ -23,12 +22,6 @@ def frames_follow_video(manifest):
 
 def posed_frames(manifest):
     return [f for f in manifest["frames"] if f.get("pose")]
-
-
-def stage_record(native, name, settings, seconds, summary):
-    return {"name": name, "software_version": native.__version__, "seconds": round(float(seconds), 3),
-            "finished_utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-            "settings": settings, "summary": summary}
 
 
 def with_poses_on_video_frames(manifest, poses_by_index, flag):
@@ -63,16 +56,12 @@ def with_synthetic_frames(manifest, poses, fps, source):
     return out
 
 
-def add_stage(manifest, record):
-    manifest["stages"] = [s for s in manifest.get("stages", []) if s["name"] != record["name"]] + [record]
-    return manifest
-
-
-def write(native, source_take, target_take, manifest):
-    """Validate and write atomically (the person's mesh and textures come along)."""
+def write(native, source_take, target_take, manifest, stage, settings, seconds, summary):
+    """Validate and write atomically with the stage that made it recorded (the person's mesh and
+    textures come along)."""
     if os.path.abspath(source_take) == os.path.abspath(target_take):
         raise ValueError("write the changed motion to a new take (-o): the captured take stays as it is")
-    native.write_derived_take(source_take, target_take, manifest)
+    native.write_derived_take(source_take, target_take, manifest, stage, settings, seconds, summary)
 
 
 def source_of_file(native, path, codec):

@@ -6,8 +6,6 @@ import numpy as np
 
 from . import bvh, double, rig
 
-HIPS, NECK = (8, 11), 1   # CMU joint indices: the hip joints, the neck
-
 
 def resample_poses(poses, speed):
     """The motion played `speed` times faster (fewer frames), interpolated between poses."""
@@ -29,41 +27,21 @@ def _blend(a, b, w):
                        for part in set(a["joints"]) | set(b["joints"])}}
 
 
-def trunk_lean_deg(native, shape, poses, up):
-    """Per frame: the hips-to-neck axis's tilt from `up`, degrees, + forwards (where the torso faces)."""
-    out = []
-    for pose in poses:
-        joints = np.asarray(native.model_joints(pose, shape), float)
-        axis = joints[NECK] - 0.5 * (joints[HIPS[0]] + joints[HIPS[1]])
-        forward = rig.rotation_matrix(pose["root_rotation"])[:, 2]
-        forward = forward - (forward @ up) * up
-        forward /= max(np.linalg.norm(forward), 1e-12)
-        out.append(np.degrees(np.arctan2(axis @ forward, axis @ up)))
-    return np.array(out)
+def summary(result):
+    """Measures of a simulation from kagemusha_native.simulate_motion's per-frame diagnostics: joint
+    error against the input (mean of the 14 joints), trunk lean (degrees, + forwards) and pelvis
+    height above the floor, for the input and the simulated motion."""
+    errors = np.asarray(result["joint_error_mm"], float)
 
+    def mean(key, digits):
+        return round(float(np.mean(result[key])), digits)
 
-def pelvis_height_m(native, shape, poses, up):
-    return np.array([0.5 * (np.asarray(native.model_joints(p, shape), float)[list(HIPS)].sum(axis=0)) @ up
-                     for p in poses])
-
-
-def joint_error_mm(native, shape, a, b):
-    """Per frame: mean distance of the 14 joints between two motions, mm."""
-    return np.array([np.linalg.norm(np.subtract(native.model_joints(p, shape), native.model_joints(q, shape)),
-                                    axis=1).mean() * 1000 for p, q in zip(a, b)])
-
-
-def summary(native, shape, reference, simulated, placement, result):
-    up = placement.up
-    lean_ref, lean_sim = trunk_lean_deg(native, shape, reference, up), trunk_lean_deg(native, shape, simulated, up)
-    pelvis_ref, pelvis_sim = pelvis_height_m(native, shape, reference, up), pelvis_height_m(native, shape, simulated, up)
-    errors = joint_error_mm(native, shape, reference, simulated)
     return {"joint_error_mm_mean": round(float(errors.mean()), 2),
             "joint_error_mm_p95": round(float(np.percentile(errors, 95)), 2),
-            "trunk_lean_deg_reference": round(float(lean_ref.mean()), 2),
-            "trunk_lean_deg": round(float(lean_sim.mean()), 2),
-            "pelvis_height_m_reference": round(float(pelvis_ref.mean()), 4),
-            "pelvis_height_m": round(float(pelvis_sim.mean()), 4),
+            "trunk_lean_deg_reference": mean("reference_trunk_lean_deg", 2),
+            "trunk_lean_deg": mean("trunk_lean_deg", 2),
+            "pelvis_height_m_reference": mean("reference_pelvis_height_m", 4),
+            "pelvis_height_m": mean("pelvis_height_m", 4),
             "masses_kg": result.get("masses_kg", {}),
             "mean_assist_force_n": result.get("mean_assist_force_n"),
             "simulation_seconds": round(float(result.get("seconds", 0.0)), 2)}
@@ -98,7 +76,7 @@ def carried_load(native, manifest):
                                                                      -(torso_depth + size[2] / 2)]
         else:
             joints = np.asarray(native.model_joints(pose, shape), float)
-            grips = [joints[w] + 0.25 * hand_length * _unit(joints[w] - joints[e]) for w, e in ((4, 3), (7, 6))]
+            grips = [joints[w] + 0.25 * hand_length * rig.unit(joints[w] - joints[e]) for w, e in ((4, 3), (7, 6))]
             size = np.array([max(np.linalg.norm(grips[0] - grips[1]), 0.1 * height), 0.14 * height, 0.14 * height])
             centre = 0.5 * (grips[0] + grips[1])
         frames.append(frame["index"])
@@ -107,6 +85,3 @@ def carried_load(native, manifest):
     return {"site": site, "size": size, "frames": np.array(frames, float), "locations": np.array(locations),
             "rotations": np.array(rotations), "kg": float(stage["settings"]["load_kg"])}
 
-
-def _unit(v):
-    return v / max(np.linalg.norm(v), 1e-12)

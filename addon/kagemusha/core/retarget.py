@@ -59,6 +59,7 @@ class Retargeted:
     scale: float                # captured leg length / source leg length (source units)
     fit_rms_m: np.ndarray       # (F,) joint residual of the fit
     planted: np.ndarray = None  # (F,2) bool, the contacts held still (some are let go: see plant_feet)
+    placement: Placement = None # where the motion was put in the take's world
 
 
 # --- the take's side ---------------------------------------------------------------
@@ -84,14 +85,14 @@ def take_placement(native, manifest):
     if manifest["camera"].get("source") == "calibration":
         up = np.array([0.0, 0.0, 1.0])       # calibrated worlds have their floor at z = 0
     else:
-        up = _unit(np.mean([R[:, 1] for R in rotations], axis=0))
+        up = rig.unit(np.mean([R[:, 1] for R in rotations], axis=0))
     ankles = np.array([[native.model_joints(p, shape)[J[n]] for n in ("LeftFoot", "RightFoot")] for p in poses])
     ankle_height = ANKLE_HEIGHT_PER_STATURE * float(shape["height"])
     floor = 0.0 if manifest["camera"].get("source") == "calibration" else \
         float(np.percentile(ankles @ up, 2)) - ankle_height
     root = np.asarray(poses[0]["root_position"], float)
     origin = root - (root @ up - floor) * up
-    forward = _unit(_along_floor(rotations[0][:, 2], up))
+    forward = rig.unit(_along_floor(rotations[0][:, 2], up))
     return Placement(up, floor, origin, forward)
 
 
@@ -126,7 +127,7 @@ def source_frame(clip):
     points = named_points(clip.joints, clip.toes)
     up = _snap_to_axis(np.mean(points["Neck"] - points["hips"], axis=0))
     left = (points["LeftUpLeg"][0] - points["RightUpLeg"][0]) + (points["LeftArm"][0] - points["RightArm"][0])
-    left = _unit(_along_floor(left, up))
+    left = rig.unit(_along_floor(left, up))
     return up, np.cross(left, up)
 
 
@@ -276,7 +277,8 @@ def retarget(native, manifest, clip, settings=None, progress=None):
         retry = missed & ~np.isfinite(anchors[..., 0])
         anchors[retry] = ankles[retry]
         contacts &= ~(missed & ~retry)
-    return Retargeted(poses, detected, targets, ratio, np.asarray(rms), contacts if planting else contacts & False)
+    return Retargeted(poses, detected, targets, ratio, np.asarray(rms), contacts if planting else contacts & False,
+                      placement)
 
 
 def _fit_frames(native, shape, targets, points, weights, settings, progress):
@@ -313,17 +315,17 @@ def _unreached_plants(ankles, targets, contacts, tolerance):
 
 # --- the naive baseline: copy each bone's rotation -----------------------------------
 
-def naive_copy(native, manifest, clip):
+def naive_copy(native, manifest, clip, placement=None):
     """Poses from the source's bone rotations (rest poses aligned), root travel in metres
     as recorded: what a plain rotation copy gives, for comparison."""
     shape = person_shape(manifest)
-    placement = take_placement(native, manifest)
+    placement = placement or take_placement(native, manifest)
     A = alignment(clip, placement)
     bones = {b["name"]: b for b in native.body_rest_bones(shape)}
     zero_frame = _zero_pose_frame(clip, A)
     offsets = {}
     for part, direction in clip.zero_directions.items():
-        rest = _unit(np.subtract(bones[part]["tail"], bones[part]["head"]))
+        rest = rig.unit(np.subtract(bones[part]["tail"], bones[part]["head"]))
         offsets[part] = rig.swing(zero_frame @ rest, A @ direction) @ zero_frame
     unit, up = clip.mapping["unit_m"], placement.up
     hips = named_points(clip.joints, clip.toes)["hips"] @ A.T
@@ -347,8 +349,8 @@ def naive_copy(native, manifest, clip):
 def _zero_pose_frame(clip, A):
     """Body axes (left, up, forward) of the source skeleton with all rotations zero."""
     points = named_points(clip.zero_joints, clip.zero_toes)
-    up = _unit(A @ (points["Neck"] - points["hips"]))
-    left = _unit(_along_floor(A @ (points["LeftUpLeg"] - points["RightUpLeg"]), up))
+    up = rig.unit(A @ (points["Neck"] - points["hips"]))
+    left = rig.unit(_along_floor(A @ (points["LeftUpLeg"] - points["RightUpLeg"]), up))
     return np.column_stack([left, up, np.cross(left, up)])
 
 
@@ -431,11 +433,6 @@ def _clean_runs(mask, shortest, longest_gap):
         if b - a < shortest:
             mask[a:b] = False
     return mask
-
-
-def _unit(v):
-    v = np.asarray(v, float)
-    return v / max(np.linalg.norm(v), 1e-12)
 
 
 def _along_floor(v, up):

@@ -105,10 +105,15 @@ def bone_transforms_to_pose(transforms, bone_axes, torso_head, world):
     return pose
 
 
+def unit(v):
+    """v scaled to length 1 (left as it is when it has none)."""
+    v = np.asarray(v, float)
+    return v / max(np.linalg.norm(v), 1e-12)
+
+
 def swing(a, b):
     """Smallest rotation matrix turning direction a into direction b (Rodrigues)."""
-    a = np.asarray(a, float) / max(np.linalg.norm(a), 1e-12)
-    b = np.asarray(b, float) / max(np.linalg.norm(b), 1e-12)
+    a, b = unit(a), unit(b)
     axis = np.cross(a, b)
     s, c = np.linalg.norm(axis), float(np.dot(a, b))
     if s < 1e-9:
