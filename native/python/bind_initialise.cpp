@@ -101,9 +101,8 @@ void bind_initialise(py::module_& m) {
   m.def(
       "load_database",
       [](const std::string& path, const py::object& progress) {
-        const ProgressCallback callback = python::python_progress(progress);
-        py::gil_scoped_release release;
-        return load_or_build_database(path, callback);
+        return python::run_without_gil(progress,
+                                       [&](const ProgressCallback& cb) { return load_or_build_database(path, cb); });
       },
       py::arg("path") = "", py::arg("progress") = nullptr,
       "The silhouette database at path (default: the cached one, built on first use).");
@@ -119,12 +118,8 @@ void bind_initialise(py::module_& m) {
         o.stride = stride;
         o.confident = confident;
         o.settings.run_ekf = run_ekf;
-        const ProgressCallback callback = python::python_progress(progress);
-        InitialPoseJobReport report;
-        {
-          py::gil_scoped_release release;
-          report = run_initial_pose_job(o, callback);
-        }
+        const InitialPoseJobReport report =
+            python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_initial_pose_job(o, cb); });
         return json_to_python(report.to_json());
       },
       py::arg("take"), py::arg("output") = "", py::arg("database") = "", py::arg("height") = 0.0,

@@ -90,12 +90,10 @@ void bind_motion(py::module_& m) {
         const BodyShape s = python::shape_arg(shape);
         const std::vector<BodyPose> reference = poses_arg(poses);
         const PhysicsSettings physics = settings_arg(settings);
-        const ProgressCallback callback = python::python_progress(progress);
-        PhysicsResult r;
-        {
-          py::gil_scoped_release release;
-          r = simulate_motion(s, reference, fps, physics, callback);
-        }
+        const PhysicsResult r =
+            python::run_without_gil(progress, [&](const ProgressCallback& cb) {
+              return simulate_motion(s, reference, fps, physics, cb);
+            });
         return result_dict(r);
       },
       py::arg("shape"), py::arg("poses"), py::arg("fps"), py::arg("settings") = py::dict(),

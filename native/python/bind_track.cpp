@@ -291,12 +291,8 @@ void bind_track(py::module_& m) {
         o.texture.size = size;
         o.stride = stride;
         o.hold_out_every = hold_out_every;
-        const ProgressCallback callback = python::python_progress(progress);
-        TextureJobReport r;
-        {
-          py::gil_scoped_release release;
-          r = run_texture_job(o, callback);
-        }
+        const TextureJobReport r =
+            python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_texture_job(o, cb); });
         return json_to_python(r.to_json());
       },
       py::arg("take"), py::arg("output") = "", py::arg("size") = 1024, py::arg("stride") = 1,
@@ -318,12 +314,8 @@ void bind_track(py::module_& m) {
         o.work_person_size = work_person_size;
         o.refine_widths = refine_widths;
         o.use_detections = use_detections;
-        const ProgressCallback callback = python::python_progress(progress);
-        TrackingJobReport r;
-        {
-          py::gil_scoped_release release;
-          r = run_tracking_job(o, callback);
-        }
+        const TrackingJobReport r =
+            python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_tracking_job(o, cb); });
         return json_to_python(r.to_json());
       },
       py::arg("take"), py::arg("output") = "", py::arg("smoothing") = 1.0,

@@ -26,4 +26,13 @@ cv::Mat array_to_mat(const pybind11::array_t<uint8_t, pybind11::array::c_style |
 // the job.
 ProgressCallback python_progress(const pybind11::object& progress);
 
+// Runs a long job, job(progress callback), with the GIL released (the
+// callback takes it back for each report) and returns the job's C++ result.
+template <typename Job>
+auto run_without_gil(const pybind11::object& progress, Job&& job) {
+  const ProgressCallback callback = python_progress(progress);
+  pybind11::gil_scoped_release release;
+  return job(callback);
+}
+
 }  // namespace kagemusha::python

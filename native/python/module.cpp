@@ -170,12 +170,8 @@ void bind_silhouettes(py::module_& m) {
         const SilhouetteJobOptions o = silhouette_options(video, output, frames, clean_plate, mattes, calibration,
                                                           camera, mode, work_long_side, refine_boundary,
                                                           segmenter_model, key_frames, min_difference);
-        const ProgressCallback callback = python::python_progress(progress);
-        SilhouetteJobReport report;
-        {
-          py::gil_scoped_release release;
-          report = run_silhouette_job(o, callback);
-        }
+        const SilhouetteJobReport report =
+            python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_silhouette_job(o, cb); });
         return json_to_python(report.to_json());
       },
       py::arg("video"), py::arg("output"), py::arg("frames") = "", py::arg("clean_plate") = "",
