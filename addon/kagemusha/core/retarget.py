@@ -83,13 +83,11 @@ def take_placement(native, manifest):
         raise ValueError("the take has no poses: run './kagemusha capture' (or init + track) first")
     rotations = [rig.rotation_matrix(p["root_rotation"]) for p in poses]
     if manifest["camera"].get("source") == "calibration":
-        up = np.array([0.0, 0.0, 1.0])       # calibrated worlds have their floor at z = 0
+        up, floor = np.array([0.0, 0.0, 1.0]), 0.0     # calibrated worlds have their floor at z = 0
     else:
         up = rig.unit(np.mean([R[:, 1] for R in rotations], axis=0))
-    ankles = np.array([[native.model_joints(p, shape)[J[n]] for n in ("LeftFoot", "RightFoot")] for p in poses])
-    ankle_height = ANKLE_HEIGHT_PER_STATURE * float(shape["height"])
-    floor = 0.0 if manifest["camera"].get("source") == "calibration" else \
-        float(np.percentile(ankles @ up, 2)) - ankle_height
+        ankles = np.array([np.asarray(native.model_joints(p, shape))[[J["LeftFoot"], J["RightFoot"]]] for p in poses])
+        floor = float(np.percentile(ankles @ up, 2)) - ANKLE_HEIGHT_PER_STATURE * float(shape["height"])
     root = np.asarray(poses[0]["root_position"], float)
     origin = root - (root @ up - floor) * up
     forward = rig.unit(_along_floor(rotations[0][:, 2], up))
