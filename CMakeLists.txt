@@ -23,6 +23,10 @@ find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(OpenEXR REQUIRED)
 find_package(mujoco 2.2 REQUIRED)
+# FFmpeg's own libraries (the ones OpenCV's video reader runs on), used directly
+# only where OpenCV cannot say what to decode: the fast background sampler.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(LIBAV REQUIRED IMPORTED_TARGET libavformat libavcodec libavutil libswscale)
 # Debian's libmujoco-dev 2.2.2 lists /usr/include/libqhull_r/ as an include
 # directory without shipping it, and CMake refuses imported targets that name
 # missing paths; the MuJoCo headers themselves live in /usr/include/mujoco.

@@ -1,6 +1,7 @@
 """The pybind11 layer on real footage: video metadata, errors as Python
 exceptions, silhouettes into a valid take, cancellation, take validation."""
 import json
+import os
 import shutil
 
 import numpy as np
@@ -122,3 +123,38 @@ def test_progress_callbacks_that_return_nothing_go_on_and_false_cancels(native):
     assert len(result["poses"]) == 12 and fractions and fractions[-1] == pytest.approx(1.0)
     with pytest.raises(native.Cancelled):
         native.simulate_motion(None, standing, 30.0, {}, progress=lambda f, message: False)
+
+
+def _mask_iou(native, take, gt_dir, frames):
+    manifest = native.read_take(take)
+    ious = []
+    for f in manifest["frames"]:
+        if f["index"] in frames:
+            a = native.read_mask(os.path.join(take, f["mask"])) > 0
+            b = native.read_mask(os.path.join(gt_dir, "%06d.png" % f["index"])) > 0
+            ious.append((a & b).sum() / max(1, (a | b).sum()))
+    return float(np.mean(ious))
+
+
+def test_quality_mode_outlines_the_person_better_than_fast_mode(native, walk_clip, tmp_path):
+    """The segmenter on every frame, fused with the clean-plate subtraction, against the exact masks."""
+    if not native.segmenter_model():
+        pytest.skip("the optional segmenter model is not installed (tools/setup_isnet.py)")
+    video, plate = os.path.join(walk_clip, "cam1.mp4"), os.path.join(walk_clip, "cam1_plate.png")
+    masks = os.path.join(walk_clip, "masks", "cam1")
+    fast = native.extract_silhouettes(video, tmp_path / "fast", frames="20:24", clean_plate=plate, mode="fast")
+    quality = native.extract_silhouettes(video, tmp_path / "quality", frames="20:24", clean_plate=plate,
+                                         mode="quality")
+    assert fast["mode_used"] == "fast" and quality["mode_used"] == "quality"
+    iou_fast = _mask_iou(native, tmp_path / "fast", masks, range(20, 24))
+    iou_quality = _mask_iou(native, tmp_path / "quality", masks, range(20, 24))
+    # Measured here: 0.82 fast, 0.92 quality (a person 130 px tall: every edge pixel counts).
+    assert iou_quality > 0.9, (iou_fast, iou_quality)
+    assert iou_quality > iou_fast + 0.05, (iou_fast, iou_quality)
+
+
+def test_quality_mode_without_the_model_says_how_to_get_it(native, walk_clip, tmp_path):
+    with pytest.raises(native.Error, match="model"):
+        native.extract_silhouettes(os.path.join(walk_clip, "cam1.mp4"), tmp_path / "take", frames="0:4",
+                                   mode="quality", segmenter_model=str(tmp_path / "missing.onnx"))
+    assert not (tmp_path / "take").exists()

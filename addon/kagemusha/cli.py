@@ -12,6 +12,7 @@ import time
 
 EXIT_BAD_INPUT = 2
 EXIT_MISSING_NATIVE = 3
+SILHOUETTE_MODES = ["auto", "fast", "segment", "propagate", "quality"]
 
 
 def _native():
@@ -343,10 +344,12 @@ def build_parser():
     p.add_argument("--mattes", metavar="DIR|PATTERN", help="use your own mattes (PNG/EXR sequence) instead")
     p.add_argument("--calib", metavar="FILE", help="calibration JSON ({cameras: [...]})")
     p.add_argument("--camera", metavar="NAME", help="camera name in --calib")
-    p.add_argument("--mode", choices=["auto", "fast", "segment", "propagate"], default="auto",
+    p.add_argument("--mode", choices=SILHOUETTE_MODES, default="auto",
                    help="auto (default): fast background subtraction when the person moves about; for people "
                         "who stay on one spot, segment (learned segmenter on key frames, optional model from "
-                        "tools/setup_isnet.py) or else propagate (GrabCut colour propagation)")
+                        "tools/setup_isnet.py) or else propagate (GrabCut colour propagation); quality: the "
+                        "background as in auto, then the segmenter draws every frame's outline (best masks, "
+                        "about 3 s a frame, needs the optional model)")
     p.add_argument("--segmenter-model", metavar="ONNX", help="segmenter model (default: the one setup_isnet.py made)")
     p.add_argument("--key-frames", type=int, default=12, metavar="N", help="segmented key frames in mode segment")
     p.add_argument("--work-size", type=int, default=480, metavar="PX", help="working resolution, longer side")
@@ -389,7 +392,7 @@ def build_parser():
     p.add_argument("--clean-plate", metavar="FILE", help="image or video of the empty scene from the same camera")
     p.add_argument("--frames", metavar="A:B", help="source frames A..B-1 (default: all)")
     p.add_argument("--mattes", metavar="DIR|PATTERN", help="use your own mattes (PNG/EXR sequence)")
-    p.add_argument("--mode", choices=["auto", "fast", "segment", "propagate"], default="auto",
+    p.add_argument("--mode", choices=SILHOUETTE_MODES, default="auto",
                    help="silhouette mode (see `silhouettes --help`)")
     p.add_argument("--database", help="silhouette database file (default: cached, built on first use)")
     p.add_argument("--height", type=float, help="the person's height in metres")

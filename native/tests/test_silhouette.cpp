@@ -3,6 +3,7 @@
 #include <ImfRgbaFile.h>
 #include <opencv2/imgcodecs.hpp>
 
+#include <algorithm>
 #include <random>
 
 #include <opencv2/imgproc.hpp>
@@ -106,6 +107,42 @@ TEST(Silhouette, MedianBackgroundFindsAWalkingPersonAndIgnoresTheShadow) {
     worst = std::min(worst, iou(r.mask, clip.masks[i]));
   }
   EXPECT_GT(worst, 0.93);
+}
+
+TEST(Background, MedianOfFewFullSizeFramesIsThePerPixelMedian) {
+  // 7 noisy frames of odd size (the min/max network works on strips of rows).
+  std::mt19937 rng(3);
+  std::uniform_int_distribution<int> value(0, 255);
+  std::vector<cv::Mat> frames(7, cv::Mat());
+  for (auto& f : frames) {
+    f.create(37, 23, CV_8UC3);
+    for (int y = 0; y < f.rows; ++y)
+      for (int x = 0; x < f.cols; ++x) f.at<cv::Vec3b>(y, x) = cv::Vec3b(value(rng), value(rng), value(rng));
+  }
+  const BackgroundModel noise = BackgroundModel::from_median(frames);
+  const BackgroundModel model = BackgroundModel::from_median_with_noise(frames, noise);
+  int wrong = 0;
+  for (int y = 0; y < 37; ++y)
+    for (int x = 0; x < 23; ++x)
+      for (int c = 0; c < 3; ++c) {
+        std::vector<int> v;
+        for (const auto& f : frames) v.push_back(f.at<cv::Vec3b>(y, x)[c]);
+        std::sort(v.begin(), v.end());
+        wrong += model.colour().at<cv::Vec3f>(y, x)[c] != static_cast<float>(v[3]);
+      }
+  EXPECT_EQ(wrong, 0);
+}
+
+TEST(Silhouette, AFrameShrunkElsewhereGivesTheSameMask) {
+  const WalkClip clip = walking_clip({960, 540}, 6);
+  const BackgroundModel plate = BackgroundModel::from_plate({clip.plate});
+  SilhouetteExtractor here(plate, SilhouetteParams{}), elsewhere(plate, SilhouetteParams{});
+  for (size_t i = 0; i < clip.frames.size(); ++i) {
+    const cv::Mat a = here.process(clip.frames[i]).mask;
+    const cv::Mat b = elsewhere.process(clip.frames[i], elsewhere.shrink(clip.frames[i])).mask;
+    EXPECT_EQ(cv::countNonZero(a != b), 0) << "frame " << i;
+  }
+  EXPECT_THROW(here.process(clip.frames[0], clip.frames[0]), InputError);  // not at the working size
 }
 
 TEST(Silhouette, CleanPlateGivesNearExactMasks) {

@@ -5,6 +5,7 @@
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
+#include "kagemusha/acquire/reference_frame_sampler.h"
 #include "kagemusha/acquire/video_source.h"
 #include "kagemusha/util/errors.h"
 #include "test_helpers.h"
@@ -102,4 +103,48 @@ TEST(VideoSource, ReadsTheSharedFootage) {
   EXPECT_NEAR(video.info().fps, 60.0, 1e-6);
   EXPECT_EQ(video.info().codec, "vp09");
   EXPECT_EQ(video.info().rotation_degrees, 0);
+}
+
+TEST(ReferenceFrameSampler, ServesEveryPickInOrderWithTheReadersPixels) {
+  kagemusha::testing::TempDir dir("sampler");
+  const fs::path path = write_counting_video(dir.path(), 30);  // intra-only: every frame decodable
+  VideoSource video(path);
+  std::vector<cv::Mat> frames;
+  for (cv::Mat f; video.read(f);) frames.push_back(f.clone());
+  const std::vector<int> picks = {0, 3, 4, 17, 29};
+  std::vector<size_t> served;
+  ASSERT_TRUE(for_each_reference_frame(path, picks, [&](size_t k, const cv::Mat& frame) {
+    served.push_back(k);
+    ASSERT_EQ(frame.size(), frames[0].size());
+    EXPECT_EQ(cv::norm(frame, frames[static_cast<size_t>(picks[k])], cv::NORM_INF), 0.0) << "pick " << k;
+  }));
+  EXPECT_EQ(served, (std::vector<size_t>{0, 1, 2, 3, 4}));
+  // Picks past the end are simply not served.
+  served.clear();
+  ASSERT_TRUE(for_each_reference_frame(path, {10, 40}, [&](size_t k, const cv::Mat&) { served.push_back(k); }));
+  EXPECT_EQ(served, (std::vector<size_t>{0}));
+  EXPECT_FALSE(for_each_reference_frame(dir.path() / "missing.mp4", {0}, [](size_t, const cv::Mat&) {}));
+}
+
+TEST(ReferenceFrameSampler, SkipsBFramesOfSharedFootageButMatchesTheReader) {
+  KAGEMUSHA_REQUIRE_SHARED_DATA();
+  const fs::path path = kagemusha::testing::shared_data() / "videos" / "pose2sim_single_cam01.mp4";  // H.264 with B-frames
+  VideoSource video(path);
+  std::vector<cv::Mat> frames;
+  for (cv::Mat f; video.read(f);) frames.push_back(f.clone());
+  std::vector<int> picks;
+  for (int p = 0; p < 100; p += 9) picks.push_back(p);
+  size_t served = 0;
+  ASSERT_TRUE(for_each_reference_frame(path, picks, [&](size_t k, const cv::Mat& frame) {
+    ++served;
+    // The frame served is one at or a few after the pick, pixel for pixel the reader's.
+    double best = 1e9;
+    int at = -1;
+    for (int i = picks[k]; i < std::min<int>(picks[k] + 4, static_cast<int>(frames.size())); ++i) {
+      const double d = cv::norm(frame, frames[static_cast<size_t>(i)], cv::NORM_INF);
+      if (d < best) best = d, at = i;
+    }
+    EXPECT_EQ(best, 0.0) << "pick " << picks[k] << " (nearest match frame " << at << ")";
+  }));
+  EXPECT_EQ(served, picks.size());
 }

@@ -6,13 +6,16 @@
 #include <cmath>
 #include <condition_variable>
 #include <deque>
+#include <functional>
 #include <map>
+#include <memory>
 #include <mutex>
 #include <thread>
 
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "kagemusha/acquire/reference_frame_sampler.h"
 #include "kagemusha/acquire/video_source.h"
 #include "kagemusha/silhouette/contact_sheet.h"
 #include "kagemusha/silhouette/matte_import.h"
@@ -30,10 +33,14 @@ namespace {
 
 
 // Decodes frames on its own thread into a short queue, so decoding and mask
-// extraction overlap on two cores.
+// extraction overlap on two cores. `prepare`, if given, also runs on that
+// thread for every frame (e.g. shrinking it to the working size), which
+// moves per-frame work off the thread that extracts the masks.
 class FrameProducer {
  public:
-  FrameProducer(VideoSource& video, FrameRange range) : video_(video), range_(range) {
+  using Prepare = std::function<cv::Mat(const cv::Mat&)>;
+  FrameProducer(VideoSource& video, FrameRange range, Prepare prepare = nullptr, size_t depth = 4)
+      : video_(video), range_(range), prepare_(std::move(prepare)), depth_(std::max<size_t>(1, depth)) {
     video_.seek(range_.begin);
     thread_ = std::thread([this] { run(); });
   }
@@ -45,30 +52,36 @@ class FrameProducer {
     changed_.notify_all();
     thread_.join();
   }
-  // Next frame in order; false at the end. Rethrows a decoding error.
-  bool next(cv::Mat& frame) {
+  // Next frame in order (and what `prepare` made of it); false at the end.
+  // Rethrows a decoding error.
+  bool next(cv::Mat& frame, cv::Mat* prepared = nullptr) {
     std::unique_lock<std::mutex> lock(mutex_);
     changed_.wait(lock, [this] { return !queue_.empty() || done_; });
     if (queue_.empty()) {
       if (error_) std::rethrow_exception(error_);
       return false;
     }
-    frame = std::move(queue_.front());
+    frame = std::move(queue_.front().frame);
+    if (prepared) *prepared = std::move(queue_.front().prepared);
     queue_.pop_front();
     changed_.notify_all();
     return true;
   }
 
  private:
+  struct Item {
+    cv::Mat frame, prepared;
+  };
   void run() {
     try {
       for (int i = range_.begin; i < range_.end; ++i) {
-        cv::Mat frame;
-        if (!video_.read(frame)) break;
+        Item item;
+        if (!video_.read(item.frame)) break;
+        if (prepare_) item.prepared = prepare_(item.frame);
         std::unique_lock<std::mutex> lock(mutex_);
-        changed_.wait(lock, [this] { return queue_.size() < kDepth || stop_; });
+        changed_.wait(lock, [this] { return queue_.size() < depth_ || stop_; });
         if (stop_) return;
-        queue_.push_back(std::move(frame));
+        queue_.push_back(std::move(item));
         changed_.notify_all();
       }
     } catch (...) {
@@ -80,15 +93,84 @@ class FrameProducer {
     changed_.notify_all();
   }
 
-  static constexpr size_t kDepth = 4;
   VideoSource& video_;
   FrameRange range_;
+  Prepare prepare_;
+  size_t depth_;
   std::thread thread_;
   std::mutex mutex_;
   std::condition_variable changed_;
-  std::deque<cv::Mat> queue_;
+  std::deque<Item> queue_;
   bool done_ = false, stop_ = false;
   std::exception_ptr error_;
+};
+
+// Frames the mask pass may decode ahead while the background is still being
+// sampled on the other core: about 192 MB of them (31 at 1080p), never fewer
+// than 4.
+size_t lookahead_depth(cv::Size frame_size) {
+  const double frame_bytes = 3.0 * frame_size.area() * (1.0 + 1.0 / 16);
+  return static_cast<size_t>(std::clamp(192.0 * 1024 * 1024 / std::max(1.0, frame_bytes), 4.0, 48.0));
+}
+
+// Encodes and writes mask PNGs on its own thread (a 1080p mask costs a few
+// milliseconds to compress), so the extraction thread goes on with the next
+// frame. Errors surface on the next write() or at finish().
+class MaskWriter {
+ public:
+  MaskWriter() : thread_([this] { run(); }) {}
+  ~MaskWriter() {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      closing_ = true;
+    }
+    changed_.notify_all();
+    thread_.join();
+  }
+  void write(fs::path path, cv::Mat mask) {
+    std::unique_lock<std::mutex> lock(mutex_);
+    changed_.wait(lock, [this] { return queue_.size() < kDepth || error_; });
+    if (error_) std::rethrow_exception(error_);
+    queue_.push_back({std::move(path), std::move(mask)});
+    changed_.notify_all();
+  }
+  // Waits until every queued mask is on disk; rethrows the first error.
+  void finish() {
+    std::unique_lock<std::mutex> lock(mutex_);
+    changed_.wait(lock, [this] { return (queue_.empty() && !busy_) || error_; });
+    if (error_) std::rethrow_exception(error_);
+  }
+
+ private:
+  void run() {
+    std::unique_lock<std::mutex> lock(mutex_);
+    for (;;) {
+      changed_.wait(lock, [this] { return !queue_.empty() || closing_; });
+      if (queue_.empty()) return;
+      auto [path, mask] = std::move(queue_.front());
+      queue_.pop_front();
+      busy_ = true;
+      lock.unlock();
+      std::exception_ptr failure;
+      try {
+        write_mask_png(path, mask);
+      } catch (...) {
+        failure = std::current_exception();
+      }
+      lock.lock();
+      busy_ = false;
+      if (failure && !error_) error_ = failure;
+      changed_.notify_all();
+    }
+  }
+
+  static constexpr size_t kDepth = 8;
+  std::mutex mutex_;
+  std::condition_variable changed_;
+  std::deque<std::pair<fs::path, cv::Mat>> queue_;
+  bool busy_ = false, closing_ = false;
+  std::exception_ptr error_;
+  std::thread thread_;  // last: starts after the members it uses exist
 };
 
 // Settings for locating the person quickly on single frames (mode decision,
@@ -159,12 +241,15 @@ struct BackgroundSamples {
   std::vector<cv::Mat> full;
 };
 
+// The samples come from the fast reference-frame reader where it can serve
+// the file (a median needs frames spread over the clip, not exact ones), else
+// from a sequential pass of the video reader.
 BackgroundSamples sample_background(VideoSource& video, FrameRange range, int wanted, cv::Size work, int full_wanted) {
   const std::vector<int> picks = contact_sheet_picks(range.size(), std::max(1, wanted));
   const std::vector<int> full_picks = contact_sheet_picks(static_cast<int>(picks.size()), full_wanted);
   BackgroundSamples samples;
   size_t next_full = 0;
-  for_each_pick(video, range, picks, [&](size_t k, const cv::Mat& frame) {
+  auto keep = [&](size_t k, const cv::Mat& frame) {
     cv::Mat small;
     cv::resize(frame, small, work, 0, 0, cv::INTER_AREA);
     samples.working.push_back(small);
@@ -172,7 +257,16 @@ BackgroundSamples sample_background(VideoSource& video, FrameRange range, int wa
       samples.full.push_back(frame.clone());
       ++next_full;
     }
-  });
+  };
+  std::vector<int> source_picks;
+  for (int p : picks) source_picks.push_back(range.begin + p);
+  if (!std::getenv("KAGEMUSHA_NO_FAST_SAMPLER") &&
+      for_each_reference_frame(fs::path(video.info().path), source_picks, keep) &&
+      samples.working.size() >= std::min<size_t>(picks.size(), 5) && !samples.full.empty())
+    return samples;
+  samples = BackgroundSamples{};
+  next_full = 0;
+  for_each_pick(video, range, picks, keep);
   return samples;
 }
 
@@ -386,6 +480,60 @@ cv::Mat body_hull(const cv::Mat& mask) {
   return hull_mask;
 }
 
+// Mode "quality": the subtraction result says where the person is (and who is
+// the person, not a prop or a bystander); the segmenter, run on a square crop
+// around them, draws the outline, which it places far better than a
+// pixel-wise colour test (mixed edge pixels, body parts coloured like the
+// background). The two are fused per pixel inside the person's box widened by
+// a quarter: where the segmenter is sure (p >= 0.8 or p <= 0.2) it decides;
+// where it is unsure the background test decides at its own threshold; and
+// what the subtraction is very sure of (twice its threshold, inside its
+// cleaned person) stays person. Only pieces touching the subtraction's person
+// count.
+void outline_with_segmenter(Segmenter& segmenter, const cv::Mat& frame, const BackgroundModel& background,
+                            const ForegroundParams& params, SilhouetteResult& r) {
+  if (!r.found || r.box.empty()) return;
+  // The segmenter sees a square 1.2x the person's longer side (it outlines
+  // best when the person fills its input); a hand or a foot the subtraction
+  // missed can lie well outside the subtraction's box, so pieces may reach a
+  // quarter of that side beyond it, within the square.
+  const cv::Rect crop = square_around(r.box, frame.size(), 1.2);
+  const cv::Mat probability = segmenter.probability(frame, crop);
+  const int margin = std::max(r.box.width, r.box.height) / 4;
+  const cv::Rect near_person = (r.box + cv::Size(2 * margin, 2 * margin) - cv::Point(margin, margin)) & crop;
+  const cv::Mat score = foreground_score(frame, background, params, near_person);
+  cv::Mat person = cv::Mat::zeros(frame.size(), CV_8U);
+  for (int y = near_person.y; y < near_person.y + near_person.height; ++y) {
+    const float* p = probability.ptr<float>(y);
+    const float* s = score.ptr<float>(y);
+    const uchar* subtracted = r.mask.ptr<uchar>(y);
+    uchar* out = person.ptr<uchar>(y);
+    for (int x = near_person.x; x < near_person.x + near_person.width; ++x) {
+      const bool unsure = p[x] > 0.2f && p[x] < 0.8f;
+      const bool on = (unsure ? s[x] > 1.0f : p[x] >= 0.8f) || (subtracted[x] && s[x] > 2.0f);
+      out[x] = on ? 255 : 0;
+    }
+  }
+  const cv::Mat outlined = pieces_touching(person, r.mask);
+  if (cv::countNonZero(outlined) == 0) return;  // the segmenter saw no one there: keep the subtraction's answer
+  r.mask = outlined;
+  r.box = cv::boundingRect(outlined);
+  r.area_fraction = cv::countNonZero(outlined) / static_cast<double>(outlined.total());
+}
+
+// A contact-sheet tile kept small: the sheet shows frames 270 px high, so
+// there is no need to hold a dozen full-resolution frames until the end.
+ContactSheetTile sheet_tile(const cv::Mat& frame, const cv::Mat& mask, std::string label) {
+  constexpr int kKeptHeight = 540;
+  if (frame.rows <= kKeptHeight) return {frame.clone(), mask.clone(), std::move(label)};
+  const double s = static_cast<double>(kKeptHeight) / frame.rows;
+  const cv::Size size(std::max(1, static_cast<int>(std::lround(frame.cols * s))), kKeptHeight);
+  ContactSheetTile tile{cv::Mat(), cv::Mat(), std::move(label)};
+  cv::resize(frame, tile.frame, size, 0, 0, cv::INTER_AREA);
+  cv::resize(mask, tile.mask, size, 0, 0, cv::INTER_NEAREST);
+  return tile;
+}
+
 FrameQuality quality_of(const SilhouetteResult& r) {
   FrameQuality q;
   q.person_found = r.found;
@@ -449,19 +597,41 @@ nlohmann::json SilhouetteJobReport::to_json() const {
 SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const ProgressCallback& progress) {
   const auto start = Clock::now();
   if (o.output_take.empty()) throw InputError("no output take folder given (-o TAKE)");
-  if (o.mode != "auto" && o.mode != "fast" && o.mode != "segment" && o.mode != "propagate")
-    throw InputError("mode '" + o.mode + "' is unknown: use auto, fast, segment or propagate");
+  if (o.mode != "auto" && o.mode != "fast" && o.mode != "segment" && o.mode != "propagate" && o.mode != "quality")
+    throw InputError("mode '" + o.mode + "' is unknown: use auto, fast, segment, propagate or quality");
   const std::optional<fs::path> model =
       o.segmenter_model.empty() ? Segmenter::default_model() : std::optional<fs::path>(o.segmenter_model);
-  if (o.mode == "segment" && !model)
-    throw InputError("mode 'segment' needs the optional segmenter model: run tools/setup_isnet.py once "
+  if ((o.mode == "segment" || o.mode == "quality") && !model)
+    throw InputError("mode '" + o.mode + "' needs the optional segmenter model: run tools/setup_isnet.py once "
                      "(or set KAGEMUSHA_SEGMENTER_MODEL)");
+  if ((o.mode == "segment" || o.mode == "quality") && !fs::is_regular_file(*model))
+    throw FileError("segmenter model '" + model->string() + "' not found: run tools/setup_isnet.py once, or give "
+                    "the path of the converted ISNet model");
+  // Quality: the background is chosen as in auto, then the segmenter draws every frame's outline.
+  const bool outline_every_frame = o.mode == "quality";
+  std::optional<Segmenter> segmenter;  // loaded when first needed (it takes a while)
+  auto loaded_segmenter = [&]() -> Segmenter& {
+    if (!segmenter) segmenter.emplace(*model, 1024);
+    return *segmenter;
+  };
   VideoSource video(o.video);
   const FrameRange range = (o.frames.empty() ? FrameRange{} : FrameRange::parse(o.frames)).resolved(video.info().frame_count);
   const cv::Size frame_size(video.info().width, video.info().height);
   Take take = new_take(o, video, range);
   SilhouetteJobReport rep;
   report_progress(progress, 0.0, "reading " + o.video.filename().string());
+
+  // While the background is sampled (a decode on one core), the other core
+  // already decodes the first frames of the mask pass, shrunk to the working
+  // size, into a bounded buffer; the fast path takes them over.
+  const cv::Size work = working_size(frame_size, o.params.work_long_side);
+  const FrameProducer::Prepare shrink_frame = [work](const cv::Mat& f) { return to_working_size(f, work); };
+  std::optional<VideoSource> ahead_video;
+  std::unique_ptr<FrameProducer> ahead;
+  if (o.mattes.empty() && o.clean_plate.empty() && (o.mode == "fast" || o.mode == "auto")) {
+    ahead_video.emplace(o.video);
+    ahead = std::make_unique<FrameProducer>(*ahead_video, range, shrink_frame, lookahead_depth(frame_size));
+  }
 
   // Background, or the user's mattes.
   std::optional<BackgroundModel> background;
@@ -487,7 +657,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
     working_median = medians.working;
     if (std::getenv("KAGEMUSHA_TIMING")) fprintf(stderr, "sample %.3f median %.3f\n", std::chrono::duration<double>(t1-t0).count(), seconds_since(t1));
     rep.background = "median";
-    rep.mode_used = o.mode == "auto" ? "" : o.mode;
+    rep.mode_used = (o.mode == "auto" || outline_every_frame) ? "" : o.mode;
   }
   if (background && rep.mode_used.empty()) {
     ModeDecision d = decide_mode(samples.full, *background, *working_median, o.params);
@@ -504,13 +674,14 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
     rep.warnings.push_back("a clean plate makes mode " + o.mode + " unnecessary; used fast");
   }
 
+  if (rep.mode_used != "fast") ahead.reset();  // another route decodes on its own; free the buffer now
+
   // A person who never leaves their spot: learn the background behind them
   // from a few segmented key frames, then subtract it like a clean plate.
   cv::Mat never_seen_background;
   std::map<int, cv::Mat> segmented;  // key frames' own segmenter masks, by offset in the range
   if (rep.mode_used == "segment") {
-    Segmenter segmenter(*model, 1024);
-    const std::vector<KeyFrame> keys = segment_key_frames(video, range, *background, o.params, segmenter,
+    const std::vector<KeyFrame> keys = segment_key_frames(video, range, *background, o.params, loaded_segmenter(),
                                                           o.key_frames, progress, 0.03, 0.5);
     if (keys.size() < 2) throw InputError("the segmenter found the person in fewer than 2 key frames; is there one person in view?");
     std::vector<cv::Mat> frames, masks;
@@ -574,15 +745,18 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
   double area_sum = 0;
   double process_s = 0, write_s = 0;
   auto write_payload = [&](const fs::path& staging) {
+    if (std::getenv("KAGEMUSHA_TIMING")) fprintf(stderr, "loop-start %.3f\n", seconds_since(start));
     std::optional<SilhouetteExtractor> extractor;
     SilhouetteParams params = o.params;
     if (background && working_median && rep.mode_used == "fast")
       extractor.emplace(*background, *working_median, params);
     else if (background)
       extractor.emplace(*background, params);
-    FrameProducer producer(video, range);
-    cv::Mat frame;
-    for (int i = 0; producer.next(frame); ++i) {
+    std::unique_ptr<FrameProducer> producer = std::move(ahead);
+    if (!producer) producer = std::make_unique<FrameProducer>(video, range, extractor ? shrink_frame : nullptr);
+    MaskWriter writer;
+    cv::Mat frame, working_frame;
+    for (int i = 0; producer->next(frame, &working_frame); ++i) {
       SilhouetteResult r;
       if (!matte_files.empty()) {
         r.mask = read_matte(matte_files[static_cast<size_t>(i)], frame_size);
@@ -591,7 +765,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
         r.confidence = 1.0;
       } else {
         auto tp = Clock::now();
-        r = extractor->process(frame);
+        r = extractor->process(frame, working_frame);
         process_s += seconds_since(tp);
         bool grown = false;
         if (const auto key = segmented.find(i); key != segmented.end() && r.found) {
@@ -625,6 +799,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
           }
         }
         if (grown) r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
+        if (outline_every_frame) outline_with_segmenter(loaded_segmenter(), frame, *background, o.params.foreground, r);
       }
       const int index = range.begin + i;
       TakeFrame tf;
@@ -632,25 +807,29 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
       tf.mask = mask_relative_path(index);
       tf.quality = quality_of(r);
       auto tw = Clock::now();
-      write_mask_png(staging / tf.mask, r.mask);
+      writer.write(staging / tf.mask, r.mask);
       write_s += seconds_since(tw);
       take.frames.push_back(tf);
       rep.frames_without_person += r.found ? 0 : 1;
       rep.frames_with_second_person += r.second_person ? 1 : 0;
       area_sum += r.area_fraction;
       if (next_sheet < sheet_picks.size() && sheet_picks[next_sheet] == i) {
-        sheet.push_back({frame.clone(), r.mask.clone(), "frame " + std::to_string(index)});
+        sheet.push_back(sheet_tile(frame, r.mask, "frame " + std::to_string(index)));
         ++next_sheet;
       }
       const double base = (rep.mode_used == "propagate" || rep.mode_used == "segment") ? 0.5 : 0.05;
+      const std::string what = outline_every_frame ? "masks (segmenter on every frame, seconds each): frame "
+                                                   : "masks: frame ";
       report_progress(progress, base + (0.97 - base) * (i + 1) / range.size(),
-             "masks: frame " + std::to_string(i + 1) + "/" + std::to_string(range.size()));
+             what + std::to_string(i + 1) + "/" + std::to_string(range.size()));
     }
-    if (std::getenv("KAGEMUSHA_TIMING")) fprintf(stderr, "process %.3f write %.3f\n", process_s, write_s);
+    writer.finish();
+    if (std::getenv("KAGEMUSHA_TIMING")) fprintf(stderr, "process %.3f write %.3f loop-end %.3f\n", process_s, write_s, seconds_since(start));
     if (static_cast<int>(take.frames.size()) != range.size())
       throw VideoError("'" + o.video.string() + "' ended after " + std::to_string(take.frames.size()) +
                        " of the requested " + std::to_string(range.size()) + " frames");
     rep.frames = static_cast<int>(take.frames.size());
+    if (outline_every_frame) rep.mode_used = "quality";
     rep.mean_mask_area = area_sum / std::max(1, rep.frames);
     if (rep.frames_without_person > rep.frames / 2)
       throw InputError("no person found in " + std::to_string(rep.frames_without_person) + " of " +
@@ -678,6 +857,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
     write_file_atomic(staging / kTakeManifestName, manifest.dump(1) + "\n");
   };
   replace_directory_atomic(o.output_take, write_payload);
+  if (std::getenv("KAGEMUSHA_TIMING")) fprintf(stderr, "all %.3f\n", seconds_since(start));
   report_progress(progress, 1.0, "done: " + std::to_string(rep.frames) + " masks");
   return rep;
 }

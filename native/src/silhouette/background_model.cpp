@@ -53,6 +53,33 @@ void median_and_mad(const std::vector<cv::Mat>& frames, cv::Mat& median, cv::Mat
   });
 }
 
+// Per-pixel, per-channel median of a few 8-bit frames. An odd-even
+// transposition network of whole-row min/max operations (vectorised by
+// OpenCV) sorts the samples of a strip of rows at a time, which at full
+// resolution is several times faster than a selection per pixel.
+cv::Mat median_colour(const std::vector<cv::Mat>& frames) {
+  const int rows = frames[0].rows, n = static_cast<int>(frames.size());
+  cv::Mat median(frames[0].size(), CV_8UC3);
+  constexpr int kStrip = 8;
+  cv::parallel_for_(cv::Range(0, (rows + kStrip - 1) / kStrip), [&](const cv::Range& strips) {
+    std::vector<cv::Mat> sorted(static_cast<size_t>(n));
+    cv::Mat low, high;
+    for (int s = strips.start; s < strips.end; ++s) {
+      const cv::Range strip(s * kStrip, std::min(rows, (s + 1) * kStrip));
+      for (int i = 0; i < n; ++i) frames[static_cast<size_t>(i)].rowRange(strip).copyTo(sorted[static_cast<size_t>(i)]);
+      for (int round = 0; round < n; ++round)
+        for (int i = round % 2; i + 1 < n; i += 2) {
+          cv::min(sorted[static_cast<size_t>(i)], sorted[static_cast<size_t>(i) + 1], low);
+          cv::max(sorted[static_cast<size_t>(i)], sorted[static_cast<size_t>(i) + 1], high);
+          std::swap(sorted[static_cast<size_t>(i)], low);
+          std::swap(sorted[static_cast<size_t>(i) + 1], high);
+        }
+      sorted[static_cast<size_t>(n / 2)].copyTo(median.rowRange(strip));
+    }
+  });
+  return median;
+}
+
 }  // namespace
 
 BackgroundModel BackgroundModel::from_plate(const std::vector<cv::Mat>& plate_frames) {
@@ -84,35 +111,26 @@ BackgroundModel BackgroundModel::from_median_with_noise(const std::vector<cv::Ma
                                                        const BackgroundModel& noise_source) {
   check_samples(samples, "background");
   BackgroundModel model;
-  const int rows = samples[0].rows, cols = samples[0].cols, n = static_cast<int>(samples.size());
-  model.colour_.create(rows, cols, CV_32FC3);
-  cv::parallel_for_(cv::Range(0, rows), [&](const cv::Range& range) {
-    std::vector<uchar> values(static_cast<size_t>(n));
-    for (int y = range.start; y < range.end; ++y) {
-      auto* out = model.colour_.ptr<cv::Vec3f>(y);
-      for (int x = 0; x < cols; ++x)
-        for (int c = 0; c < 3; ++c) {
-          for (int i = 0; i < n; ++i) values[i] = samples[i].ptr<cv::Vec3b>(y)[x][c];
-          auto mid = values.begin() + n / 2;
-          std::nth_element(values.begin(), mid, values.end());
-          out[x][c] = *mid;
-        }
-    }
-  });
+  median_colour(samples).convertTo(model.colour_, CV_32FC3);
   cv::resize(noise_source.noise(), model.noise_, samples[0].size(), 0, 0, cv::INTER_LINEAR);
   return model;
 }
 
 void BackgroundModel::adapt(const cv::Mat& frame, const cv::Mat& foreground, float rate) {
   if (rate <= 0.f) return;
-  CV_Assert(frame.size() == colour_.size() && foreground.size() == colour_.size());
-  cv::Mat frame_f;
-  frame.convertTo(frame_f, CV_32FC3);
-  cv::Mat background_mask;
-  cv::bitwise_not(foreground, background_mask);
-  cv::Mat blended;
-  cv::addWeighted(colour_, 1.0 - rate, frame_f, rate, 0.0, blended);
-  blended.copyTo(colour_, background_mask);
+  CV_Assert(frame.size() == colour_.size() && foreground.size() == colour_.size() && frame.type() == CV_8UC3);
+  // One pass per row (this runs on every frame of the fast path).
+  cv::parallel_for_(cv::Range(0, colour_.rows), [&](const cv::Range& rows) {
+    for (int y = rows.start; y < rows.end; ++y) {
+      const auto* in = frame.ptr<cv::Vec3b>(y);
+      const uchar* person = foreground.ptr<uchar>(y);
+      auto* bg = colour_.ptr<cv::Vec3f>(y);
+      for (int x = 0; x < colour_.cols; ++x) {
+        if (person[x]) continue;
+        for (int c = 0; c < 3; ++c) bg[x][c] += rate * (static_cast<float>(in[x][c]) - bg[x][c]);
+      }
+    }
+  });
 }
 
 BackgroundModel BackgroundModel::resized(cv::Size size) const {

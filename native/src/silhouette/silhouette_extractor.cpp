@@ -21,6 +21,15 @@ cv::Mat dilated(const cv::Mat& m, int radius) {
   return out;
 }
 
+// Everything within `radius` of the mask along rows and columns: a square
+// neighbourhood, which OpenCV dilates separably (a large disc costs
+// milliseconds per frame at the working size).
+cv::Mat within_square(const cv::Mat& m, int radius) {
+  cv::Mat out;
+  cv::dilate(m, out, cv::getStructuringElement(cv::MORPH_RECT, cv::Size(2 * radius + 1, 2 * radius + 1)));
+  return out;
+}
+
 cv::Mat eroded(const cv::Mat& m, int radius) {
   cv::Mat out;
   cv::erode(m, out, disc(radius));
@@ -31,6 +40,27 @@ cv::Rect scale_rect(const cv::Rect& r, double sx, double sy, cv::Size bounds) {
   cv::Rect out(static_cast<int>(std::floor(r.x * sx)), static_cast<int>(std::floor(r.y * sy)),
                static_cast<int>(std::ceil(r.width * sx)), static_cast<int>(std::ceil(r.height * sy)));
   return out & cv::Rect(0, 0, bounds.width, bounds.height);
+}
+
+// The working-resolution mask over `small_roi`, bilinearly upsampled onto the
+// full-resolution `roi` with pixel centres aligned: full-res pixel (x, y)
+// samples the working image at ((roi.x + x + 0.5) / sx - 0.5, ...). With a
+// whole-number scale (1920 -> 480) and the ROI on the scaled grid, a plain
+// resize of the sub-image is exactly that and several times cheaper than the
+// general warp.
+cv::Mat upsampled(const cv::Mat& small_mask, const cv::Rect& small_roi, const cv::Rect& roi, double sx, double sy) {
+  cv::Mat up;
+  const bool whole = sx == sy && sx == std::floor(sx);
+  if (whole && roi.x == small_roi.x * sx && roi.y == small_roi.y * sy && roi.width == small_roi.width * sx &&
+      roi.height == small_roi.height * sy) {
+    cv::resize(small_mask(small_roi), up, roi.size(), 0, 0, cv::INTER_LINEAR);
+    return up;
+  }
+  const cv::Matx23d full_to_working(1.0 / sx, 0.0, (roi.x + 0.5) / sx - 0.5,  //
+                                    0.0, 1.0 / sy, (roi.y + 0.5) / sy - 0.5);
+  cv::warpAffine(small_mask, up, full_to_working, roi.size(), cv::INTER_LINEAR | cv::WARP_INVERSE_MAP,
+                 cv::BORDER_CONSTANT, cv::Scalar(0));
+  return up;
 }
 
 double evidence_fraction(const cv::Mat& mask, const cv::Mat& score) {
@@ -89,15 +119,7 @@ void SilhouetteExtractor::finish(const cv::Mat& frame, const cv::Mat& small_mask
     const cv::Rect small_roi = (cv::boundingRect(small_mask) + cv::Size(4, 4) - cv::Point(2, 2)) &
                                cv::Rect(0, 0, work_size_.width, work_size_.height);
     const cv::Rect roi = scale_rect(small_roi, sx, sy, frame.size());
-    // Upsample with pixel centres aligned: full-res pixel (x, y) samples the
-    // working image at ((x + 0.5) / sx - 0.5, (y + 0.5) / sy - 0.5).
-    cv::Mat map_x(roi.size(), CV_32F), map_y(roi.size(), CV_32F);
-    for (int x = 0; x < roi.width; ++x)
-      map_x.at<float>(0, x) = static_cast<float>((roi.x + x + 0.5) / sx - 0.5);
-    for (int y = 1; y < roi.height; ++y) map_x.row(0).copyTo(map_x.row(y));
-    for (int y = 0; y < roi.height; ++y) map_y.row(y).setTo(static_cast<float>((roi.y + y + 0.5) / sy - 0.5));
-    cv::Mat up;
-    cv::remap(small_mask, up, map_x, map_y, cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar(0));
+    const cv::Mat up = upsampled(small_mask, small_roi, roi, sx, sy);
     cv::Mat full_roi = full(roi);
     full_roi.setTo(255, up >= 128);
     if (refine && params_.refine_boundary && frame.size() != work_size_) {
@@ -126,12 +148,24 @@ SilhouetteExtractor::SilhouetteExtractor(const BackgroundModel& full_resolution_
   background_small_ = working_background.resized(work_size_);
 }
 
-SilhouetteResult SilhouetteExtractor::process(const cv::Mat& frame) {
+cv::Mat to_working_size(const cv::Mat& frame, cv::Size work) {
+  if (frame.size() == work) return frame;
+  cv::Mat small;
+  cv::resize(frame, small, work, 0, 0, cv::INTER_AREA);
+  return small;
+}
+
+cv::Mat SilhouetteExtractor::shrink(const cv::Mat& frame) const { return to_working_size(frame, work_size_); }
+
+SilhouetteResult SilhouetteExtractor::process(const cv::Mat& frame, const cv::Mat& working_frame) {
   if (frame.size() != background_full_.size())
     throw InputError("frame size " + std::to_string(frame.cols) + "x" + std::to_string(frame.rows) +
                      " differs from the background's; is the clean plate from this camera?");
-  cv::Mat small;
-  cv::resize(frame, small, work_size_, 0, 0, cv::INTER_AREA);
+  if (!working_frame.empty() && working_frame.size() != work_size_)
+    throw InputError("working frame is " + std::to_string(working_frame.cols) + "x" +
+                     std::to_string(working_frame.rows) + ", expected the working size " +
+                     std::to_string(work_size_.width) + "x" + std::to_string(work_size_.height));
+  const cv::Mat small = working_frame.empty() ? shrink(frame) : working_frame;
   const cv::Mat score = foreground_score(small, background_small_, params_.foreground);
 
   // Hysteresis: next to last frame's person a weaker difference suffices, which
@@ -142,7 +176,7 @@ SilhouetteResult SilhouetteExtractor::process(const cv::Mat& frame) {
   SilhouetteResult result;
   const cv::Mat mask = select_and_fill(binary, result);
   if (params_.adapt_rate > 0) {
-    const cv::Mat near_person = dilated(mask, std::max(3, work_size_.height / 40));
+    const cv::Mat near_person = within_square(mask, std::max(3, work_size_.height / 40));
     background_small_.adapt(small, near_person | (score > params_.keep_threshold), params_.adapt_rate);
   }
   finish(frame, mask, score, true, result);

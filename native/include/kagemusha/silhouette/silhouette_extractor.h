@@ -43,6 +43,9 @@ struct SilhouetteResult {
 // Working size for a frame: the longer side becomes `long_side` (never upscaled).
 cv::Size working_size(cv::Size frame_size, int long_side);
 
+// The frame shrunk to `work` (area averaging), as the extractor sees it.
+cv::Mat to_working_size(const cv::Mat& frame, cv::Size work);
+
 class SilhouetteExtractor {
  public:
   SilhouetteExtractor(const BackgroundModel& full_resolution_background, const SilhouetteParams& params);
@@ -51,8 +54,14 @@ class SilhouetteExtractor {
   SilhouetteExtractor(const BackgroundModel& full_resolution_background, const BackgroundModel& working_background,
                       const SilhouetteParams& params);
 
-  // Fast mode (background subtraction); frames in clip order.
-  SilhouetteResult process(const cv::Mat& frame);
+  // Fast mode (background subtraction); frames in clip order. `working_frame`
+  // may be the frame already shrunk with shrink() (e.g. on a decoding
+  // thread); empty = shrink it here.
+  SilhouetteResult process(const cv::Mat& frame, const cv::Mat& working_frame = cv::Mat());
+
+  // The frame at the working resolution, as process() sees it.
+  cv::Mat shrink(const cv::Mat& frame) const;
+  cv::Size work_size() const { return work_size_; }
 
   // Colour-propagation mode: `prior` (working resolution, 0/255, may be empty)
   // is an independent estimate for this frame, e.g. from a first pass.
