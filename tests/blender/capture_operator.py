@@ -3,9 +3,10 @@
     blender -b --factory-startup --python-exit-code 1 --python tests/blender/capture_operator.py -- VIDEO TAKE A:B
 
 Enables the add-on from the source checkout, fills the Capture panel's
-settings, runs Kagemusha > Capture Video (in background mode it runs to the
-end before returning), and checks the take and the operator's report. Prints
-"CAPTURE OK" at the end. A missing video must be reported, not raised.
+settings (the video's clean plate VIDEO_plate.png, masks "Fast"), runs
+Kagemusha > Capture Video (in background mode it runs to the end before
+returning), and checks the take and the operator's report. Prints "CAPTURE OK"
+at the end. A missing video or clean plate must be reported, not raised.
 """
 import os
 import sys
@@ -30,6 +31,17 @@ assert "no_such_video.mp4" in str(outcome) and "not found" in str(outcome), outc
 assert not os.path.exists(take)
 
 settings.video_path = video
+settings.clean_plate_path = os.path.join(os.path.dirname(video), "no_such_plate.png")
+try:
+    outcome = bpy.ops.kagemusha.capture()
+except RuntimeError as exc:
+    outcome = str(exc)
+assert "no_such_plate.png" in str(outcome) and "not found" in str(outcome), outcome
+assert not os.path.exists(take)
+
+plate = video[:-len(".mp4")] + "_plate.png"
+settings.clean_plate_path = plate
+settings.mask_mode = "fast"
 settings.frames = frames
 settings.smoothing = 2.0
 result = bpy.ops.kagemusha.capture()
@@ -39,4 +51,6 @@ assert bpy.path.abspath(settings.take_dir).rstrip("/") == take
 import json  # noqa: E402
 stage = [s for s in json.load(open(os.path.join(take, "take.json")))["stages"] if s["name"] == "tracking"][0]
 assert stage["settings"]["smoothing"] == 2.0, stage["settings"]
+masks = [s for s in json.load(open(os.path.join(take, "take.json")))["stages"] if s["name"] == "silhouettes"][0]
+assert masks["settings"]["mode_requested"] == "fast" and masks["settings"]["clean_plate"] == plate, masks["settings"]
 print("CAPTURE OK")

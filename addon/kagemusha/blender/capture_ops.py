@@ -18,7 +18,9 @@ def _capture_work(native, settings):
     take = bpy.path.abspath(settings.take_dir).rstrip("/\\")
     silhouettes = {"calibration": bpy.path.abspath(settings.calibration_path) if settings.calibration_path else "",
                    "camera": settings.camera_name,
-                   "frames": settings.frames}
+                   "frames": settings.frames,
+                   "clean_plate": bpy.path.abspath(settings.clean_plate_path) if settings.clean_plate_path else "",
+                   "mode": settings.mask_mode}
 
     track = {"smoothing": settings.smoothing}
 
@@ -46,6 +48,13 @@ class KAGEMUSHA_OT_capture(BackgroundJobOperator, bpy.types.Operator):
             return None
         if not settings.take_dir:
             self.report({"ERROR"}, "Kagemusha: set Take Folder (where the take is written)")
+            return None
+        if settings.clean_plate_path and not os.path.exists(bpy.path.abspath(settings.clean_plate_path)):
+            self.report({"ERROR"}, "Kagemusha: clean plate '%s' not found" % bpy.path.abspath(settings.clean_plate_path))
+            return None
+        if settings.mask_mode == "quality" and not native.segmenter_model():
+            self.report({"ERROR"}, "Kagemusha: Masks 'Quality' needs the optional segmenter model: run "
+                                   "tools/setup_isnet.py once (or choose Auto or Fast)")
             return None
         return native
 

@@ -56,6 +56,8 @@ class KAGEMUSHA_PT_capture(_NeedsNative, bpy.types.Panel):
         row = layout.row(align=True)
         row.prop(settings, "camera_name")
         row.prop(settings, "frames")
+        layout.prop(settings, "clean_plate_path")
+        layout.prop(settings, "mask_mode")
         layout.prop(settings, "smoothing")
         layout.prop(settings, "take_dir")
         layout.operator("kagemusha.capture", icon="RENDER_ANIMATION")

@@ -33,6 +33,17 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
         subtype="FILE_PATH")
     camera_name: bpy.props.StringProperty(name="Camera", description="Camera name in the calibration file")
     frames: bpy.props.StringProperty(name="Frames", description="Source frames A:B (end excluded); empty: all")
+    clean_plate_path: bpy.props.StringProperty(
+        name="Clean Plate", description="Optional image or clip of the empty scene from the same camera",
+        subtype="FILE_PATH")
+    mask_mode: bpy.props.EnumProperty(
+        name="Masks", description="How the person's mask is found in every frame",
+        items=(("auto", "Auto", "Background subtraction when the person moves about; for someone who stays on one "
+                                "spot the learned segmenter on key frames (optional model) or colour propagation"),
+               ("fast", "Fast", "Background subtraction only (median background or the clean plate)"),
+               ("quality", "Quality", "The learned segmenter outlines every frame (best masks, about 3 s a frame; "
+                                      "needs the optional model from tools/setup_isnet.py)")),
+        default="auto")
     smoothing: bpy.props.FloatProperty(
         name="Smoothing", description="Temporal smoothing of the tracked motion, in frames (0: off)",
         default=1.0, min=0.0, max=10.0)
