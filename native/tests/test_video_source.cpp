@@ -124,6 +124,16 @@ TEST(ReferenceFrameSampler, ServesEveryPickInOrderWithTheReadersPixels) {
   ASSERT_TRUE(for_each_reference_frame(path, {10, 40}, [&](size_t k, const cv::Mat&) { served.push_back(k); }));
   EXPECT_EQ(served, (std::vector<size_t>{0}));
   EXPECT_FALSE(for_each_reference_frame(dir.path() / "missing.mp4", {0}, [](size_t, const cv::Mat&) {}));
+  // Shrunk in the conversion: close to the reader's frame shrunk by area averaging.
+  const cv::Size quarter(frames[0].cols / 4, frames[0].rows / 4);
+  ASSERT_TRUE(for_each_reference_frame(
+      path, {12}, [&](size_t, const cv::Mat& frame) {
+        ASSERT_EQ(frame.size(), quarter);
+        cv::Mat expected;
+        cv::resize(frames[12], expected, quarter, 0, 0, cv::INTER_AREA);
+        EXPECT_LT(cv::norm(frame, expected, cv::NORM_L1) / (frame.total() * 3), 2.0);
+      },
+      [&](size_t) { return quarter; }));
 }
 
 TEST(ReferenceFrameSampler, SkipsBFramesOfSharedFootageButMatchesTheReader) {
@@ -147,4 +157,14 @@ TEST(ReferenceFrameSampler, SkipsBFramesOfSharedFootageButMatchesTheReader) {
     EXPECT_EQ(best, 0.0) << "pick " << picks[k] << " (nearest match frame " << at << ")";
   }));
   EXPECT_EQ(served, picks.size());
+  // Shrunk to a quarter in the conversion: within 2 grey levels on average of the
+  // reader's frame shrunk by area averaging (the frame served for pick 0 is frame 0).
+  const cv::Size quarter(frames[0].cols / 4, frames[0].rows / 4);
+  ASSERT_TRUE(for_each_reference_frame(
+      path, {0}, [&](size_t, const cv::Mat& frame) {
+        cv::Mat expected;
+        cv::resize(frames[0], expected, quarter, 0, 0, cv::INTER_AREA);
+        EXPECT_LT(cv::norm(frame, expected, cv::NORM_L1) / (frame.total() * 3), 2.0);
+      },
+      [&](size_t) { return quarter; }));
 }

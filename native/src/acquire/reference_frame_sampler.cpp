@@ -44,7 +44,8 @@ bool is_rotated(const AVStream* stream) {
 }  // namespace
 
 bool for_each_reference_frame(const std::filesystem::path& video, const std::vector<int>& picks,
-                              const std::function<void(size_t, const cv::Mat&)>& use) {
+                              const std::function<void(size_t, const cv::Mat&)>& use,
+                              const std::function<cv::Size(size_t)>& size_for) {
   if (picks.empty()) return true;
   AVFormatContext* raw_format = nullptr;
   if (avformat_open_input(&raw_format, video.string().c_str(), nullptr, nullptr) < 0) return false;
@@ -89,22 +90,27 @@ bool for_each_reference_frame(const std::filesystem::path& video, const std::vec
         av_frame_unref(frame.get());
         continue;
       }
-      // The same conversion as OpenCV's FFmpeg reader: bicubic swscale to BGR24.
-      scale.reset(sws_getCachedContext(scale.release(), frame->width, frame->height,
-                                       static_cast<AVPixelFormat>(frame->format), frame->width, frame->height,
-                                       AV_PIX_FMT_BGR24, SWS_BICUBIC, nullptr, nullptr, nullptr));
-      if (!scale) throw VideoError("cannot convert the frames of '" + video.string() + "' to BGR");
-      // swscale's vector code may write a little past the end of a row: give
-      // it an aligned stride with room to spare, and a spare row.
-      const int stride = (frame->width * 3 + 64 + 63) / 64 * 64;
-      cv::Mat padded(frame->height + 1, stride, CV_8U);
-      uint8_t* planes[4] = {padded.data, nullptr, nullptr, nullptr};
-      int strides[4] = {stride, 0, 0, 0};
-      sws_scale(scale.get(), frame->data, frame->linesize, 0, frame->height, planes, strides);
-      const cv::Mat bgr = cv::Mat(frame->height, frame->width, CV_8UC3, padded.data, static_cast<size_t>(stride)).clone();
+      // One decoded frame may serve several picks closer together than the decodable frames.
+      while (next < picks.size() && index >= picks[next]) {
+        const cv::Size wanted = size_for ? size_for(next) : cv::Size();
+        const cv::Size out = wanted.area() > 0 ? wanted : cv::Size(frame->width, frame->height);
+        // At the frame's size, the same conversion as OpenCV's FFmpeg reader
+        // (bicubic swscale to BGR24), so the pixels are the reader's.
+        const bool same = out == cv::Size(frame->width, frame->height);
+        scale.reset(sws_getCachedContext(scale.release(), frame->width, frame->height,
+                                         static_cast<AVPixelFormat>(frame->format), out.width, out.height,
+                                         AV_PIX_FMT_BGR24, same ? SWS_BICUBIC : SWS_AREA, nullptr, nullptr, nullptr));
+        if (!scale) throw VideoError("cannot convert the frames of '" + video.string() + "' to BGR");
+        // swscale's vector code may write a little past the end of a row: give
+        // it an aligned stride with room to spare, and a spare row.
+        const int stride = (out.width * 3 + 64 + 63) / 64 * 64;
+        cv::Mat padded(out.height + 1, stride, CV_8U);
+        uint8_t* planes[4] = {padded.data, nullptr, nullptr, nullptr};
+        int strides[4] = {stride, 0, 0, 0};
+        sws_scale(scale.get(), frame->data, frame->linesize, 0, frame->height, planes, strides);
+        use(next++, cv::Mat(out, CV_8UC3, padded.data, static_cast<size_t>(stride)).clone());
+      }
       av_frame_unref(frame.get());
-      // One decoded frame may serve several picks closer together than the key/predicted frames.
-      while (next < picks.size() && index >= picks[next]) use(next++, bgr);
       if (next >= picks.size()) return false;
     }
   };

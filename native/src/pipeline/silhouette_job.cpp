@@ -248,24 +248,28 @@ BackgroundSamples sample_background(VideoSource& video, FrameRange range, int wa
   const std::vector<int> picks = contact_sheet_picks(range.size(), std::max(1, wanted));
   const std::vector<int> full_picks = contact_sheet_picks(static_cast<int>(picks.size()), full_wanted);
   BackgroundSamples samples;
-  size_t next_full = 0;
+  auto full_pick = [&](size_t k) {
+    return std::binary_search(full_picks.begin(), full_picks.end(), static_cast<int>(k));
+  };
   auto keep = [&](size_t k, const cv::Mat& frame) {
+    if (frame.size() == work && !full_pick(k)) {  // came shrunk already
+      samples.working.push_back(frame.clone());
+      return;
+    }
     cv::Mat small;
     cv::resize(frame, small, work, 0, 0, cv::INTER_AREA);
     samples.working.push_back(small);
-    if (next_full < full_picks.size() && full_picks[next_full] == static_cast<int>(k)) {
-      samples.full.push_back(frame.clone());
-      ++next_full;
-    }
+    if (full_pick(k)) samples.full.push_back(frame.clone());
   };
   std::vector<int> source_picks;
   for (int p : picks) source_picks.push_back(range.begin + p);
+  const cv::Size frame_size(video.info().width, video.info().height);
+  auto size_for = [&](size_t k) { return full_pick(k) ? frame_size : work; };
   if (!std::getenv("KAGEMUSHA_NO_FAST_SAMPLER") &&
-      for_each_reference_frame(fs::path(video.info().path), source_picks, keep) &&
+      for_each_reference_frame(fs::path(video.info().path), source_picks, keep, size_for) &&
       samples.working.size() >= std::min<size_t>(picks.size(), 5) && !samples.full.empty())
     return samples;
   samples = BackgroundSamples{};
-  next_full = 0;
   for_each_pick(video, range, picks, keep);
   return samples;
 }

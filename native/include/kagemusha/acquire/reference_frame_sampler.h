@@ -19,7 +19,11 @@ namespace kagemusha {
 // Returns false, having called nothing, when this reader cannot serve the
 // file (rotated video, unusual layout): read it with VideoSource instead.
 // Throws VideoError when decoding fails part-way.
+// `size_for(k)`, if given, is the size pick k is wanted at: the conversion
+// then also shrinks it (area averaging), which at a quarter of 1080p costs a
+// fraction of converting the full frame; empty = the frame's own size.
 bool for_each_reference_frame(const std::filesystem::path& video, const std::vector<int>& picks,
-                              const std::function<void(size_t, const cv::Mat&)>& use);
+                              const std::function<void(size_t, const cv::Mat&)>& use,
+                              const std::function<cv::Size(size_t)>& size_for = nullptr);
 
 }  // namespace kagemusha
