@@ -150,6 +150,7 @@ def cmd_texture(args):
     native = _native()
     report = native.texture_take(os.path.abspath(args.take), output=os.path.abspath(args.output) if args.output else "",
                                  size=args.size, stride=args.stride, hold_out_every=args.hold_out_every,
+                                 robust_scale=args.robust, sharpness_floor=0.0 if args.no_sharpness else 0.05,
                                  progress=ProgressLine(not args.quiet))
     print(json.dumps({"take": os.path.abspath(args.output or args.take), **report}, indent=1))
     return 0
@@ -407,6 +408,10 @@ def build_parser():
     p.add_argument("--stride", type=int, default=1, help="every Nth tracked frame")
     p.add_argument("--hold-out-every", type=int, default=0, metavar="N",
                    help="leave every Nth tracked frame out (to check the double against them)")
+    p.add_argument("--robust", type=float, default=0.0, metavar="SCALE",
+                   help="second pass weighing each sample by its agreement with the first (colour scale 0..1, "
+                        "e.g. 0.08; default 0: off, one pass)")
+    p.add_argument("--no-sharpness", action="store_true", help="do not favour the sharper views of a texel")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=cmd_texture)
 

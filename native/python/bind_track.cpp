@@ -284,11 +284,13 @@ void bind_track(py::module_& m) {
   m.def(
       "texture_take",
       [](const std::filesystem::path& take, const std::string& output, int size, int stride, int hold_out_every,
-         const py::object& progress) {
+         double robust_scale, double sharpness_floor, const py::object& progress) {
         TextureJobOptions o;
         o.take = take;
         o.output_take = output;
         o.texture.size = size;
+        o.texture.robust_scale = robust_scale;
+        o.texture.sharpness_floor = sharpness_floor;
         o.stride = stride;
         o.hold_out_every = hold_out_every;
         const TextureJobReport r =
@@ -296,7 +298,8 @@ void bind_track(py::module_& m) {
         return json_to_python(r.to_json());
       },
       py::arg("take"), py::arg("output") = "", py::arg("size") = 1024, py::arg("stride") = 1,
-      py::arg("hold_out_every") = 0, py::arg("progress") = nullptr,
+      py::arg("hold_out_every") = 0, py::arg("robust_scale") = TextureSettings{}.robust_scale,
+      py::arg("sharpness_floor") = TextureSettings{}.sharpness_floor, py::arg("progress") = nullptr,
       "Gather the body mesh's texture atlas from a tracked take (texture.exr/.png, texture_confidence.png).");
   m.def("tracking_work_scale", &tracking_work_scale, py::arg("person_pixels"), py::arg("target_pixels") = 320.0);
   m.def(

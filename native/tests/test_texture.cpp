@@ -71,6 +71,43 @@ TEST(Texture, SeenTexelsTakeTheirPartsColourAndTheFillCoversTheCharts) {
   EXPECT_EQ(black, 0);
 }
 
+TEST(Texture, TheRobustPassKeepsAFewWrongFramesFromSmearingTheColour) {
+  const BodyShape shape = BodyShape::standard_adult(1.75);
+  const BodyMesh mesh = build_body_mesh(shape);
+  const CameraModel camera = CameraModel::default_guess(320, 240);
+  BodyPose pose = mesh.bind_pose;
+  pose.root_position = Eigen::Vector3d(0.0, 0.1, 3.5);
+  pose.root_rotation = Eigen::Vector3d(3.14159265358979, 0.0, 0.0);
+  std::vector<Eigen::Vector3f> positions, normals;
+  pose_body_mesh(shape, mesh, pose, positions, normals);
+  const ModelImage labels = render_model(shape, forward_kinematics(shape, pose), camera, false);
+  // Eight frames show the person grey; two (a tracking slip onto the background) bright red.
+  const cv::Mat right(camera.height, camera.width, CV_8UC3, cv::Scalar(128, 128, 128));
+  const cv::Mat wrong(camera.height, camera.width, CV_8UC3, cv::Scalar(30, 30, 230));
+  TextureSettings settings;
+  settings.size = 256;
+  settings.sharpness_floor = 0;
+  TextureAccumulator plain(mesh, settings);
+  for (int i = 0; i < 10; ++i) plain.add_frame(positions, normals, i < 8 ? right : wrong, labels.mask(), camera);
+  settings.robust_scale = 0.08;
+  TextureAccumulator robust(mesh, settings);
+  robust.set_reference(plain.colour());
+  for (int i = 0; i < 10; ++i) robust.add_frame(positions, normals, i < 8 ? right : wrong, labels.mask(), camera);
+  auto mean_error = [&](const TextureAccumulator& a) {
+    const cv::Mat c = a.colour(), w = a.confidence();
+    double sum = 0;
+    int n = 0;
+    for (int y = 0; y < c.rows; ++y)
+      for (int x = 0; x < c.cols; ++x)
+        if (w.at<float>(y, x) > 0) sum += cv::norm(c.at<cv::Vec3f>(y, x) * 255.0f - cv::Vec3f(128, 128, 128)), ++n;
+    return sum / std::max(1, n);
+  };
+  const double plain_error = mean_error(plain), robust_error = mean_error(robust);
+  EXPECT_GT(plain_error, 30.0);  // a fifth of the way to red
+  EXPECT_LT(robust_error, 0.25 * plain_error) << plain_error << " vs " << robust_error;
+  EXPECT_THROW(robust.set_reference(cv::Mat(10, 10, CV_32FC3)), InputError);
+}
+
 TEST(Texture, RejectsMismatchedInput) {
   const BodyMesh mesh = build_body_mesh(BodyShape::standard_adult());
   TextureSettings tiny;

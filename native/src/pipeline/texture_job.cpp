@@ -1,5 +1,6 @@
 #include "kagemusha/pipeline/texture_job.h"
 
+#include <optional>
 #include <cmath>
 
 #include <ImfRgbaFile.h>
@@ -63,7 +64,7 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   const BodyShape shape = shape_from_json(*take.body_model, "body_model");
   const BodyMesh mesh = read_body_mesh(o.take / take.body_model->at("mesh").at("file").get<std::string>());
   const CameraModel camera = camera_frame_of(take.camera);
-  TextureAccumulator atlas(mesh, o.texture);
+  TextureAccumulator first_pass(mesh, o.texture);
 
   std::vector<size_t> use;
   int tracked = 0;
@@ -77,18 +78,32 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   if (use.empty()) throw InputError(o.take.string() + ": no tracked frame to take textures from; run ./kagemusha track first");
 
   VideoSource video(take.source.path);
-  cv::Mat image;
-  std::vector<Eigen::Vector3f> positions, normals;
-  for (size_t k = 0; k < use.size(); ++k) {
-    const TakeFrame& f = take.frames[use[k]];
-    report_progress(progress, 0.9 * static_cast<double>(k) / use.size(), "texture, frame " + std::to_string(f.index));
-    if (video.position() != f.index) video.seek(f.index);
-    if (!video.read(image)) throw VideoError(take.source.path + ": the video ends before frame " + std::to_string(f.index));
-    const cv::Mat mask = f.mask.empty() ? cv::Mat() : read_mask_png(o.take / f.mask);
-    const BodyPose pose = pose_world_to_camera(pose_from_json(*f.pose, "tracked pose"), take.camera);
-    pose_body_mesh(shape, mesh, pose, positions, normals);
-    atlas.add_frame(positions, normals, image, mask, camera);
+  const bool robust = o.texture.robust_scale > 0;
+  auto gather = [&](TextureAccumulator& into, double from, double span, const std::string& what) {
+    cv::Mat image;
+    std::vector<Eigen::Vector3f> positions, normals;
+    for (size_t k = 0; k < use.size(); ++k) {
+      const TakeFrame& f = take.frames[use[k]];
+      report_progress(progress, from + span * static_cast<double>(k) / use.size(),
+                      what + ", frame " + std::to_string(f.index));
+      if (video.position() != f.index) video.seek(f.index);
+      if (!video.read(image))
+        throw VideoError(take.source.path + ": the video ends before frame " + std::to_string(f.index));
+      const cv::Mat mask = f.mask.empty() ? cv::Mat() : read_mask_png(o.take / f.mask);
+      const BodyPose pose = pose_world_to_camera(pose_from_json(*f.pose, "tracked pose"), take.camera);
+      pose_body_mesh(shape, mesh, pose, positions, normals);
+      into.add_frame(positions, normals, image, mask, camera);
+    }
+  };
+  gather(first_pass, 0.0, robust ? 0.45 : 0.9, "texture");
+  std::optional<TextureAccumulator> second_pass;
+  if (robust) {
+    // The same frames again, each sample weighed by its agreement with the first pass.
+    second_pass.emplace(mesh, o.texture);
+    second_pass->set_reference(first_pass.colour());
+    gather(*second_pass, 0.45, 0.45, "texture (robust pass)");
   }
+  const TextureAccumulator& atlas = second_pass ? *second_pass : first_pass;
   const cv::Mat confidence = atlas.confidence(), charts = atlas.chart_mask();
   const cv::Mat filled = fill_unseen(atlas.colour(), confidence, charts);
 
@@ -116,7 +131,8 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   rep.seconds = seconds_since(t0);
   record_stage(take, "texture",
                {{"size", o.texture.size}, {"stride", o.stride}, {"hold_out_every", o.hold_out_every},
-                {"min_facing", o.texture.min_facing}},
+                {"min_facing", o.texture.min_facing}, {"robust_scale", o.texture.robust_scale},
+                {"sharpness_floor", o.texture.sharpness_floor}},
                rep.seconds, rep.to_json());
   report_progress(progress, 0.95, "writing the textures");
   write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take, [&](const fs::path& staging) {

@@ -48,6 +48,17 @@ cv::Mat depth_buffer(const std::vector<Eigen::Vector2f>& pixels, const std::vect
   return depth;
 }
 
+// Gradient magnitude of the frame's brightness (0..1 per pixel): how sharp the view is there.
+cv::Mat gradient_magnitude(const cv::Mat& image) {
+  cv::Mat grey, gx, gy, magnitude;
+  cv::cvtColor(image, grey, cv::COLOR_BGR2GRAY);
+  grey.convertTo(grey, CV_32F, 1.0 / 255.0);
+  cv::Sobel(grey, gx, CV_32F, 1, 0, 3, 0.125);
+  cv::Sobel(grey, gy, CV_32F, 0, 1, 3, 0.125);
+  cv::magnitude(gx, gy, magnitude);
+  return magnitude;
+}
+
 cv::Vec3f sample_bgr(const cv::Mat& image, float x, float y) {
   const int x0 = static_cast<int>(x), y0 = static_cast<int>(y);
   const float ax = x - x0, ay = y - y0;
@@ -102,6 +113,9 @@ void TextureAccumulator::add_frame(const std::vector<Eigen::Vector3f>& positions
                                   : Eigen::Vector2f(-1e6f, -1e6f);
   }
   const cv::Mat depth = depth_buffer(pixels, depths, mesh_.triangles, image.size());
+  const cv::Mat sharpness = settings_.sharpness_floor > 0 ? gradient_magnitude(image) : cv::Mat();
+  const bool robust = !reference_.empty() && settings_.robust_scale > 0;
+  const float inv_scale2 = robust ? static_cast<float>(1.0 / (settings_.robust_scale * settings_.robust_scale)) : 0.f;
   const int n = settings_.size;
   for (int y = 0; y < n; ++y)
     for (int x = 0; x < n; ++x) {
@@ -122,11 +136,23 @@ void TextureAccumulator::add_frame(const std::vector<Eigen::Vector3f>& positions
       const int px = static_cast<int>(std::lround(p.x())), py = static_cast<int>(std::lround(p.y()));
       if (X.z() > depth.at<float>(py, px) + settings_.depth_tolerance) continue;  // hidden by a nearer surface
       if (!mask.empty() && mask.at<uint8_t>(py, px) == 0) continue;              // off the person
-      const float w = facing * facing;
-      sum_colour_.at<cv::Vec3f>(y, x) += w * sample_bgr(image, p.x(), p.y());
+      const cv::Vec3f sample = sample_bgr(image, p.x(), p.y());
+      float w = facing * facing;
+      if (!sharpness.empty()) w *= static_cast<float>(settings_.sharpness_floor) + sharpness.at<float>(py, px);
+      if (robust) {
+        const cv::Vec3f d = sample - reference_.at<cv::Vec3f>(y, x);
+        w /= 1.0f + d.dot(d) / 3.0f * inv_scale2;
+      }
+      sum_colour_.at<cv::Vec3f>(y, x) += w * sample;
       sum_weight_.at<float>(y, x) += w;
     }
   ++frames_;
+}
+
+void TextureAccumulator::set_reference(const cv::Mat& colour) {
+  if (colour.size() != sum_colour_.size() || colour.type() != CV_32FC3)
+    throw InputError("texture: the reference colour must be the atlas's size, CV_32FC3");
+  reference_ = colour.clone();
 }
 
 cv::Mat TextureAccumulator::colour() const {

@@ -19,6 +19,19 @@ struct TextureSettings {
   int size = 1024;             // atlas width = height, texels
   double min_facing = 0.25;    // cos of the steepest view accepted
   double depth_tolerance = 0.02;  // metres behind the nearest surface still counted as seen
+  // Robust gathering: a second pass over the frames weighs every sample by
+  // how well it agrees with the first pass's colour, w / (1 + (r / scale)^2)
+  // (r: RMS colour difference, 0..1), which keeps samples a small tracking
+  // error put on the wrong spot (background, another body part) from
+  // smearing the texture. 0 (default) = one plain weighted-mean pass: on the
+  // ground-truth walk the second pass (0.08) changed held-out PSNR by
+  // -0.05 dB at twice the time, as the error there is misplacement of whole
+  // limbs, not stray samples.
+  double robust_scale = 0.0;
+  // Sharper views count more: each sample's weight grows with the image
+  // gradient there (plus this floor), so a texel takes its detail from the
+  // frames where it is least blurred.
+  double sharpness_floor = 0.05;  // <= 0: no sharpness weighting
 };
 
 class TextureAccumulator {
@@ -31,6 +44,10 @@ class TextureAccumulator {
   void add_frame(const std::vector<Eigen::Vector3f>& positions, const std::vector<Eigen::Vector3f>& normals,
                  const cv::Mat& image, const cv::Mat& mask, const CameraModel& camera);
 
+  // Agreement with `colour` (a first pass's colour(), CV_32FC3) weighs the
+  // samples from now on (see TextureSettings::robust_scale).
+  void set_reference(const cv::Mat& colour);
+
   cv::Mat colour() const;      // CV_32FC3, BGR in 0..1 (the frames' encoding); black where unseen
   cv::Mat confidence() const;  // CV_32F, the summed weights (0: never seen)
   cv::Mat chart_mask() const;  // CV_8U, 255 where a texel belongs to some triangle
@@ -42,6 +59,7 @@ class TextureAccumulator {
   cv::Mat triangle_of_texel_;  // CV_32S, -1 outside every chart
   cv::Mat barycentric_;        // CV_32FC3
   cv::Mat sum_colour_, sum_weight_;
+  cv::Mat reference_;          // CV_32FC3 or empty
   int frames_ = 0;
 };
 
