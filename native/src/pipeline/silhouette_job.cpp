@@ -490,12 +490,14 @@ cv::Mat body_hull(const cv::Mat& mask) {
 // pixel-wise colour test (mixed edge pixels, body parts coloured like the
 // background). The two are fused per pixel inside the person's box widened by
 // a quarter: where the segmenter is sure (p >= 0.8 or p <= 0.2) it decides;
-// where it is unsure the background test decides at its own threshold; and
-// what the subtraction is very sure of (twice its threshold, inside its
-// cleaned person) stays person. Only pieces touching the subtraction's person
+// where it is unsure the background test decides at its own threshold; and,
+// against the user's clean plate only, what the subtraction is very sure of
+// (twice its threshold, inside its cleaned person) stays person (a median or
+// completed background may still hold a ghost of the person, which makes the
+// pixels around them differ strongly). Only pieces touching the subtraction's person
 // count.
 void outline_with_segmenter(Segmenter& segmenter, const cv::Mat& frame, const BackgroundModel& background,
-                            const ForegroundParams& params, SilhouetteResult& r) {
+                            bool clean_plate, const ForegroundParams& params, SilhouetteResult& r) {
   if (!r.found || r.box.empty()) return;
   // The segmenter sees a square 1.2x the person's longer side (it outlines
   // best when the person fills its input); a hand or a foot the subtraction
@@ -514,7 +516,7 @@ void outline_with_segmenter(Segmenter& segmenter, const cv::Mat& frame, const Ba
     uchar* out = person.ptr<uchar>(y);
     for (int x = near_person.x; x < near_person.x + near_person.width; ++x) {
       const bool unsure = p[x] > 0.2f && p[x] < 0.8f;
-      const bool on = (unsure ? s[x] > 1.0f : p[x] >= 0.8f) || (subtracted[x] && s[x] > 2.0f);
+      const bool on = (unsure ? s[x] > 1.0f : p[x] >= 0.8f) || (clean_plate && subtracted[x] && s[x] > 2.0f);
       out[x] = on ? 255 : 0;
     }
   }
@@ -803,7 +805,9 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
           }
         }
         if (grown) r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
-        if (outline_every_frame) outline_with_segmenter(loaded_segmenter(), frame, *background, o.params.foreground, r);
+        if (outline_every_frame)
+          outline_with_segmenter(loaded_segmenter(), frame, *background, !o.clean_plate.empty(),
+                                 o.params.foreground, r);
       }
       const int index = range.begin + i;
       TakeFrame tf;
