@@ -488,42 +488,80 @@ cv::Mat body_hull(const cv::Mat& mask) {
 // the person, not a prop or a bystander); the segmenter, run on a square crop
 // around them, draws the outline, which it places far better than a
 // pixel-wise colour test (mixed edge pixels, body parts coloured like the
-// background). The two are fused per pixel inside the person's box widened by
-// a quarter: where the segmenter is sure (p >= 0.8 or p <= 0.2) it decides;
-// where it is unsure the background test decides at its own threshold; and,
-// against the user's clean plate only, what the subtraction is very sure of
-// (twice its threshold, inside its cleaned person) stays person (a median or
-// completed background may still hold a ghost of the person, which makes the
-// pixels around them differ strongly). Only pieces touching the subtraction's person
-// count.
-void outline_with_segmenter(Segmenter& segmenter, const cv::Mat& frame, const BackgroundModel& background,
-                            bool clean_plate, const ForegroundParams& params, SilhouetteResult& r) {
-  if (!r.found || r.box.empty()) return;
-  // The segmenter sees a square 1.2x the person's longer side (it outlines
-  // best when the person fills its input); a hand or a foot the subtraction
-  // missed can lie well outside the subtraction's box, so pieces may reach a
-  // quarter of that side beyond it, within the square.
-  const cv::Rect crop = square_around(r.box, frame.size(), 1.2);
+// background). Only the segmenter's pieces that touch the subtraction's
+// person count.
+//
+// Against the user's clean plate the two are fused per pixel, within a
+// quarter of the person's size of the subtraction's box: where the segmenter
+// is sure (p >= 0.8 or p <= 0.2) it decides, where it is unsure the background
+// test decides at its own threshold, and what the subtraction is very sure of
+// (twice its threshold, inside its cleaned person) stays person. A median or
+// completed background may still hold a ghost of the person - the subtraction
+// then finds only part of them, and its colour test is wrong around them -
+// so there the segmenter alone decides (p >= 0.5) over its whole square.
+//
+// The square covers the subtraction's box and last frame's outline; when the
+// outline still runs into the square's edge (the subtraction found only the
+// upper body, say), the segmenter runs once more on a square around it.
+cv::Mat segmenter_outline(Segmenter& segmenter, const cv::Mat& frame, const BackgroundModel& background,
+                          bool clean_plate, const ForegroundParams& params, const SilhouetteResult& r,
+                          const cv::Rect& crop) {
   const cv::Mat probability = segmenter.probability(frame, crop);
-  const int margin = std::max(r.box.width, r.box.height) / 4;
-  const cv::Rect near_person = (r.box + cv::Size(2 * margin, 2 * margin) - cv::Point(margin, margin)) & crop;
-  const cv::Mat score = foreground_score(frame, background, params, near_person);
+  cv::Rect region = crop;
+  cv::Mat score;
+  if (clean_plate) {
+    const int margin = std::max(r.box.width, r.box.height) / 4;
+    region = (r.box + cv::Size(2 * margin, 2 * margin) - cv::Point(margin, margin)) & crop;
+    score = foreground_score(frame, background, params, region);
+  }
   cv::Mat person = cv::Mat::zeros(frame.size(), CV_8U);
-  for (int y = near_person.y; y < near_person.y + near_person.height; ++y) {
+  for (int y = region.y; y < region.y + region.height; ++y) {
     const float* p = probability.ptr<float>(y);
-    const float* s = score.ptr<float>(y);
+    const float* s = clean_plate ? score.ptr<float>(y) : nullptr;
     const uchar* subtracted = r.mask.ptr<uchar>(y);
     uchar* out = person.ptr<uchar>(y);
-    for (int x = near_person.x; x < near_person.x + near_person.width; ++x) {
-      const bool unsure = p[x] > 0.2f && p[x] < 0.8f;
-      const bool on = (unsure ? s[x] > 1.0f : p[x] >= 0.8f) || (clean_plate && subtracted[x] && s[x] > 2.0f);
+    for (int x = region.x; x < region.x + region.width; ++x) {
+      bool on = p[x] >= 0.5f;
+      if (clean_plate) {
+        const bool unsure = p[x] > 0.2f && p[x] < 0.8f;
+        on = (unsure ? s[x] > 1.0f : p[x] >= 0.8f) || (subtracted[x] && s[x] > 2.0f);
+      }
       out[x] = on ? 255 : 0;
     }
   }
-  const cv::Mat outlined = pieces_touching(person, r.mask);
+  return pieces_touching(person, r.mask);
+}
+
+bool touches_inner_edge(const cv::Rect& box, const cv::Rect& crop, cv::Size frame) {
+  const int e = 2;
+  return (box.x <= crop.x + e && crop.x > 0) || (box.y <= crop.y + e && crop.y > 0) ||
+         (box.br().x >= crop.br().x - e && crop.br().x < frame.width) ||
+         (box.br().y >= crop.br().y - e && crop.br().y < frame.height);
+}
+
+void outline_with_segmenter(Segmenter& segmenter, const cv::Mat& frame, const BackgroundModel& background,
+                            bool clean_plate, const ForegroundParams& params, cv::Rect& last_outline,
+                            SilhouetteResult& r) {
+  if (!r.found || r.box.empty()) return;
+  // The segmenter outlines best when the person fills its input: a square 1.2x their longer side.
+  const cv::Rect covered = last_outline.empty() ? r.box : (r.box | last_outline);
+  cv::Rect crop = square_around(covered, frame.size(), 1.2);
+  cv::Mat outlined = segmenter_outline(segmenter, frame, background, clean_plate, params, r, crop);
   if (cv::countNonZero(outlined) == 0) return;  // the segmenter saw no one there: keep the subtraction's answer
+  cv::Rect box = cv::boundingRect(outlined);
+  if (touches_inner_edge(box, crop, frame.size())) {
+    const cv::Rect wider = square_around(box | r.box, frame.size(), 1.2);
+    if (wider != crop) {
+      cv::Mat again = segmenter_outline(segmenter, frame, background, clean_plate, params, r, wider);
+      if (cv::countNonZero(again) > 0) {
+        outlined = again;
+        box = cv::boundingRect(outlined);
+      }
+    }
+  }
+  last_outline = box;
   r.mask = outlined;
-  r.box = cv::boundingRect(outlined);
+  r.box = box;
   r.area_fraction = cv::countNonZero(outlined) / static_cast<double>(outlined.total());
 }
 
@@ -761,6 +799,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
     std::unique_ptr<FrameProducer> producer = std::move(ahead);
     if (!producer) producer = std::make_unique<FrameProducer>(video, range, extractor ? shrink_frame : nullptr);
     MaskWriter writer;
+    cv::Rect last_outline;  // mode quality: the previous frame's outline
     cv::Mat frame, working_frame;
     for (int i = 0; producer->next(frame, &working_frame); ++i) {
       SilhouetteResult r;
@@ -807,7 +846,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
         if (grown) r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
         if (outline_every_frame)
           outline_with_segmenter(loaded_segmenter(), frame, *background, !o.clean_plate.empty(),
-                                 o.params.foreground, r);
+                                 o.params.foreground, last_outline, r);
       }
       const int index = range.begin + i;
       TakeFrame tf;
