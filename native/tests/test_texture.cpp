@@ -15,17 +15,32 @@ namespace {
 
 cv::Vec3b part_colour(int part) { return {static_cast<uint8_t>(40 + 13 * part), static_cast<uint8_t>(200 - 11 * part), static_cast<uint8_t>(90 + 7 * part)}; }
 
-TEST(Texture, SeenTexelsTakeTheirPartsColourAndTheFillCoversTheCharts) {
-  const BodyShape shape = BodyShape::standard_adult(1.75);
-  const BodyMesh mesh = build_body_mesh(shape);
-  const CameraModel camera = CameraModel::default_guess(640, 480);
-  BodyPose pose = mesh.bind_pose;
-  pose.root_position = Eigen::Vector3d(0.0, 0.1, 3.5);
-  pose.root_rotation = Eigen::Vector3d(3.14159265358979, 0.0, 0.0);  // facing the camera, y up
+// A standard adult 3.5 m in front of the camera, facing it (y up): the body
+// mesh posed there and the model's own render of it (part labels, mask).
+struct FacingBody {
+  BodyShape shape = BodyShape::standard_adult(1.75);
+  BodyMesh mesh = build_body_mesh(shape);
+  CameraModel camera;
   std::vector<Eigen::Vector3f> positions, normals;
-  pose_body_mesh(shape, mesh, pose, positions, normals);
+  ModelImage labels;
+
+  FacingBody(int width, int height) : camera(CameraModel::default_guess(width, height)) {
+    BodyPose pose = mesh.bind_pose;
+    pose.root_position = Eigen::Vector3d(0.0, 0.1, 3.5);
+    pose.root_rotation = Eigen::Vector3d(3.14159265358979, 0.0, 0.0);
+    pose_body_mesh(shape, mesh, pose, positions, normals);
+    labels = render_model(shape, forward_kinematics(shape, pose), camera, false);
+  }
+};
+
+TEST(Texture, SeenTexelsTakeTheirPartsColourAndTheFillCoversTheCharts) {
+  const FacingBody body(640, 480);
+  const BodyMesh& mesh = body.mesh;
+  const CameraModel& camera = body.camera;
+  const auto& positions = body.positions;
+  const auto& normals = body.normals;
+  const ModelImage& labels = body.labels;
   // Paint each pixel with the colour of the part the model shows there.
-  const ModelImage labels = render_model(shape, forward_kinematics(shape, pose), camera, false);
   cv::Mat image(camera.height, camera.width, CV_8UC3, cv::Scalar(0, 0, 0));
   for (int y = 0; y < image.rows; ++y)
     for (int x = 0; x < image.cols; ++x)
@@ -72,15 +87,12 @@ TEST(Texture, SeenTexelsTakeTheirPartsColourAndTheFillCoversTheCharts) {
 }
 
 TEST(Texture, TheRobustPassKeepsAFewWrongFramesFromSmearingTheColour) {
-  const BodyShape shape = BodyShape::standard_adult(1.75);
-  const BodyMesh mesh = build_body_mesh(shape);
-  const CameraModel camera = CameraModel::default_guess(320, 240);
-  BodyPose pose = mesh.bind_pose;
-  pose.root_position = Eigen::Vector3d(0.0, 0.1, 3.5);
-  pose.root_rotation = Eigen::Vector3d(3.14159265358979, 0.0, 0.0);
-  std::vector<Eigen::Vector3f> positions, normals;
-  pose_body_mesh(shape, mesh, pose, positions, normals);
-  const ModelImage labels = render_model(shape, forward_kinematics(shape, pose), camera, false);
+  const FacingBody body(320, 240);
+  const BodyMesh& mesh = body.mesh;
+  const CameraModel& camera = body.camera;
+  const auto& positions = body.positions;
+  const auto& normals = body.normals;
+  const ModelImage& labels = body.labels;
   // Eight frames show the person grey; two (a tracking slip onto the background) bright red.
   const cv::Mat right(camera.height, camera.width, CV_8UC3, cv::Scalar(128, 128, 128));
   const cv::Mat wrong(camera.height, camera.width, CV_8UC3, cv::Scalar(30, 30, 230));
