@@ -25,6 +25,7 @@ find_package(OpenEXR REQUIRED)
 find_package(mujoco 2.2 REQUIRED)
 # FFmpeg's own libraries (the ones OpenCV's video reader runs on), used directly
 # only where OpenCV cannot say what to decode: the fast background sampler.
+find_package(ZLIB REQUIRED)  # mask PNGs are deflated directly
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(LIBAV REQUIRED IMPORTED_TARGET libavformat libavcodec libavutil libswscale)
 # Debian's libmujoco-dev 2.2.2 lists /usr/include/libqhull_r/ as an include

@@ -17,6 +17,7 @@ add_library(kagemusha_core STATIC
   src/acquire/camera.cpp
   src/acquire/calibration_io.cpp
   src/acquire/reference_frame_sampler.cpp
+  src/acquire/decoded_frame_reader.cpp
   src/silhouette/background_model.cpp
   src/silhouette/foreground.cpp
   src/silhouette/person_region.cpp
@@ -52,7 +53,7 @@ target_include_directories(kagemusha_core PUBLIC
   ${CMAKE_CURRENT_BINARY_DIR}/generated)
 target_link_libraries(kagemusha_core PUBLIC
   Eigen3::Eigen ${OpenCV_LIBS} nlohmann_json::nlohmann_json OpenEXR::OpenEXR mujoco::mujoco)
-target_link_libraries(kagemusha_core PRIVATE PkgConfig::LIBAV)
+target_link_libraries(kagemusha_core PRIVATE PkgConfig::LIBAV ZLIB::ZLIB)
 target_compile_options(kagemusha_core PRIVATE ${KAGEMUSHA_WARNINGS})
 target_compile_definitions(kagemusha_core PUBLIC EIGEN_MPL2_ONLY)
 

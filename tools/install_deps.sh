@@ -4,7 +4,7 @@
 set -eu
 PACKAGES="build-essential cmake pkg-config git blender ffmpeg \
   pybind11-dev libeigen3-dev libopencv-dev libopenexr-dev nlohmann-json3-dev libmujoco-dev \
-  libavformat-dev libavcodec-dev libavutil-dev libswscale-dev \
+  libavformat-dev libavcodec-dev libavutil-dev libswscale-dev zlib1g-dev \
   googletest libgtest-dev \
   python3 python3-numpy python3-opencv python3-pytest python3-setuptools python3-pip python3-venv time"
 

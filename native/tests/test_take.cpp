@@ -1,6 +1,7 @@
 #include <gtest/gtest.h>
 
 #include <fstream>
+#include <opencv2/imgcodecs.hpp>
 
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/util/atomic_file.h"
@@ -65,6 +66,27 @@ TEST(Take, RoundTripsThroughTheFolderFormat) {
   const cv::Mat mask = read_mask_png(dir.path() / "take" / back.frames[0].mask);
   EXPECT_EQ(cv::countNonZero(mask), 20 * 30);
   EXPECT_TRUE(validate_take_folder(dir.path() / "take").empty());
+}
+
+// The mask PNGs are written by our own encoder: libpng (through OpenCV) must
+// read every pixel back, at widths that are not a multiple of 8 and with
+// values other than 255 counting as the person.
+TEST(Take, MaskPngsReadBackPixelForPixel) {
+  kagemusha::testing::TempDir dir("mask_png");
+  cv::RNG rng(7);
+  for (const cv::Size size : {cv::Size(1, 1), cv::Size(13, 7), cv::Size(1083, 61), cv::Size(1920, 1080)}) {
+    cv::Mat noise(size, CV_8U);
+    rng.fill(noise, cv::RNG::UNIFORM, 0, 256);
+    cv::Mat mask = noise > 140;
+    mask.setTo(7, noise == 200);  // any non-zero value is the person
+    const fs::path path = dir.path() / ("m_" + std::to_string(size.width) + ".png");
+    write_mask_png(path, mask);
+    const cv::Mat raw = cv::imread(path.string(), cv::IMREAD_UNCHANGED);
+    ASSERT_EQ(raw.size(), size);
+    ASSERT_EQ(raw.type(), CV_8U);
+    EXPECT_EQ(cv::countNonZero(raw != ((mask != 0) & 255)), 0) << size;
+    EXPECT_EQ(cv::countNonZero(read_mask_png(path) != (mask != 0)), 0) << size;
+  }
 }
 
 TEST(Take, ValidationNamesTheFieldAndTheProblem) {

@@ -5,6 +5,7 @@
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
+#include "kagemusha/acquire/decoded_frame_reader.h"
 #include "kagemusha/acquire/reference_frame_sampler.h"
 #include "kagemusha/acquire/video_source.h"
 #include "kagemusha/util/errors.h"
@@ -167,4 +168,64 @@ TEST(ReferenceFrameSampler, SkipsBFramesOfSharedFootageButMatchesTheReader) {
         EXPECT_LT(cv::norm(frame, expected, cv::NORM_L1) / (frame.total() * 3), 2.0);
       },
       [&](size_t) { return quarter; }));
+}
+
+namespace {
+
+// Every frame of `range` from the direct reader, whole and in parts, against
+// VideoSource's frames `expected` (those of the range, in order).
+void expect_reader_matches(const fs::path& path, FrameRange range, const std::vector<cv::Mat>& expected) {
+  auto reader = DecodedFrameReader::open(path, range);
+  ASSERT_TRUE(reader) << path;
+  BgrConverter convert;
+  DecodedFrame frame;
+  size_t n = 0;
+  cv::Mat whole, small;
+  while (reader->next(frame)) {
+    ASSERT_LT(n, expected.size());
+    const cv::Mat& want = expected[n];
+    ASSERT_EQ(frame.size(), want.size());
+    convert.whole(frame, frame.size(), whole);
+    EXPECT_EQ(cv::norm(whole, want, cv::NORM_INF), 0.0) << "frame " << range.begin + static_cast<int>(n);
+    // Parts at odd places and sizes: the same pixels as the whole frame's.
+    for (const cv::Rect r : {cv::Rect(0, 0, 1, 1), cv::Rect(3, 5, 17, 9), cv::Rect(want.cols / 3 + 1, want.rows / 4 + 1,
+                                                                                    want.cols / 2, want.rows / 2 - 1),
+                             cv::Rect(want.cols - 5, want.rows - 3, 5, 3)}) {
+      const cv::Mat part = convert.region(frame, r);
+      ASSERT_EQ(part.size(), r.size());
+      EXPECT_EQ(cv::norm(part, want(r), cv::NORM_INF), 0.0) << "frame " << n << " region " << r;
+    }
+    // Shrunk in the conversion: close to the reader's frame shrunk by area averaging.
+    const cv::Size quarter(want.cols / 4, want.rows / 4);
+    convert.whole(frame, quarter, small);
+    cv::Mat shrunk;
+    cv::resize(want, shrunk, quarter, 0, 0, cv::INTER_AREA);
+    EXPECT_LT(cv::norm(small, shrunk, cv::NORM_L1) / (small.total() * 3), 2.0);
+    ++n;
+  }
+  EXPECT_EQ(n, expected.size());
+  EXPECT_EQ(reader->frames_read(), static_cast<int>(expected.size()));
+  EXPECT_THROW(convert.region(frame, cv::Rect(-1, 0, 4, 4)), InputError);
+}
+
+}  // namespace
+
+TEST(DecodedFrameReader, GivesTheReadersPixelsWholeAndInParts) {
+  kagemusha::testing::TempDir dir("decoded");
+  const fs::path path = write_counting_video(dir.path(), 12, {162, 98});
+  VideoSource video(path);
+  std::vector<cv::Mat> frames;
+  for (cv::Mat f; video.read(f);) frames.push_back(f.clone());
+  expect_reader_matches(path, FrameRange{0, 12}, frames);
+  expect_reader_matches(path, FrameRange{5, 9}, std::vector<cv::Mat>(frames.begin() + 5, frames.begin() + 9));
+  EXPECT_FALSE(DecodedFrameReader::open(dir.path() / "missing.mp4", FrameRange{0, 1}));
+}
+
+TEST(DecodedFrameReader, MatchesTheReaderOnSharedFootageWithBFrames) {
+  KAGEMUSHA_REQUIRE_SHARED_DATA();
+  const fs::path path = kagemusha::testing::shared_data() / "videos" / "pose2sim_single_cam01.mp4";
+  VideoSource video(path);
+  std::vector<cv::Mat> frames;
+  for (cv::Mat f; frames.size() < 24 && video.read(f);) frames.push_back(f.clone());
+  expect_reader_matches(path, FrameRange{0, 24}, frames);
 }

@@ -4,44 +4,11 @@
 #include <memory>
 #include <string>
 
-extern "C" {
-#include <libavcodec/avcodec.h>
-#include <libavformat/avformat.h>
-#include <libavutil/display.h>
-#include <libavutil/imgutils.h>
-#include <libswscale/swscale.h>
-}
-
+#include "libav_handles.h"
 #include "kagemusha/util/errors.h"
 
 namespace kagemusha {
-namespace {
-
-struct FormatCloser {
-  void operator()(AVFormatContext* c) const { avformat_close_input(&c); }
-};
-struct CodecFreer {
-  void operator()(AVCodecContext* c) const { avcodec_free_context(&c); }
-};
-struct PacketFreer {
-  void operator()(AVPacket* p) const { av_packet_free(&p); }
-};
-struct FrameFreer {
-  void operator()(AVFrame* f) const { av_frame_free(&f); }
-};
-struct ScaleFreer {
-  void operator()(SwsContext* s) const { sws_freeContext(s); }
-};
-
-bool is_rotated(const AVStream* stream) {
-  size_t size = 0;
-  const uint8_t* matrix = av_stream_get_side_data(stream, AV_PKT_DATA_DISPLAYMATRIX, &size);
-  if (!matrix || size < 9 * sizeof(int32_t)) return false;
-  const double degrees = av_display_rotation_get(reinterpret_cast<const int32_t*>(matrix));
-  return !std::isnan(degrees) && std::lround(degrees) % 360 != 0;
-}
-
-}  // namespace
+using namespace libav;
 
 bool for_each_reference_frame(const std::filesystem::path& video, const std::vector<int>& picks,
                               const std::function<void(size_t, const cv::Mat&)>& use,

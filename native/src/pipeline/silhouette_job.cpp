@@ -15,6 +15,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "kagemusha/acquire/decoded_frame_reader.h"
 #include "kagemusha/acquire/reference_frame_sampler.h"
 #include "kagemusha/acquire/video_source.h"
 #include "kagemusha/silhouette/contact_sheet.h"
@@ -40,8 +41,14 @@ class FrameProducer {
  public:
   using Prepare = std::function<cv::Mat(const cv::Mat&)>;
   FrameProducer(VideoSource& video, FrameRange range, Prepare prepare = nullptr, size_t depth = 4)
-      : video_(video), range_(range), prepare_(std::move(prepare)), depth_(std::max<size_t>(1, depth)) {
-    video_.seek(range_.begin);
+      : video_(&video), range_(range), prepare_(std::move(prepare)), depth_(std::max<size_t>(1, depth)) {
+    video_->seek(range_.begin);
+    thread_ = std::thread([this] { run(); });
+  }
+  // Frames kept as decoded (see DecodedFrameReader), with their working-size
+  // BGR image made on this thread; next() then hands out no full frame.
+  FrameProducer(std::unique_ptr<DecodedFrameReader> reader, FrameRange range, cv::Size work, size_t depth)
+      : reader_(std::move(reader)), work_(work), range_(range), depth_(std::max<size_t>(1, depth)) {
     thread_ = std::thread([this] { run(); });
   }
   ~FrameProducer() {
@@ -54,7 +61,7 @@ class FrameProducer {
   }
   // Next frame in order (and what `prepare` made of it); false at the end.
   // Rethrows a decoding error.
-  bool next(cv::Mat& frame, cv::Mat* prepared = nullptr) {
+  bool next(cv::Mat& frame, cv::Mat* prepared = nullptr, DecodedFrame* decoded = nullptr) {
     std::unique_lock<std::mutex> lock(mutex_);
     changed_.wait(lock, [this] { return !queue_.empty() || done_; });
     if (queue_.empty()) {
@@ -63,21 +70,48 @@ class FrameProducer {
     }
     frame = std::move(queue_.front().frame);
     if (prepared) *prepared = std::move(queue_.front().prepared);
+    if (decoded) *decoded = std::move(queue_.front().decoded);
     queue_.pop_front();
     changed_.notify_all();
     return true;
+  }
+  // Hands a frame the caller is done with back for the next decode to fill:
+  // a fresh 1080p buffer per frame costs page faults and zeroing in the
+  // kernel, about a tenth of the fast mode's time. Taken only when nothing
+  // else still refers to its pixels.
+  void recycle(cv::Mat&& frame) {
+    if (!frame.u || frame.u->refcount != 1 || !frame.isContinuous()) return;
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (spare_.size() < 2) spare_.push_back(std::move(frame));
   }
 
  private:
   struct Item {
     cv::Mat frame, prepared;
+    DecodedFrame decoded;
   };
+  bool read(Item& item) {
+    if (reader_) {
+      if (!reader_->next(item.decoded)) return false;
+      converter_.whole(item.decoded, work_, item.prepared);
+      return true;
+    }
+    if (!video_->read(item.frame)) return false;
+    if (prepare_) item.prepared = prepare_(item.frame);
+    return true;
+  }
   void run() {
     try {
       for (int i = range_.begin; i < range_.end; ++i) {
         Item item;
-        if (!video_.read(item.frame)) break;
-        if (prepare_) item.prepared = prepare_(item.frame);
+        {
+          std::lock_guard<std::mutex> lock(mutex_);
+          if (!spare_.empty()) {
+            item.frame = std::move(spare_.back());
+            spare_.pop_back();
+          }
+        }
+        if (!read(item)) break;
         std::unique_lock<std::mutex> lock(mutex_);
         changed_.wait(lock, [this] { return queue_.size() < depth_ || stop_; });
         if (stop_) return;
@@ -93,7 +127,10 @@ class FrameProducer {
     changed_.notify_all();
   }
 
-  VideoSource& video_;
+  VideoSource* video_ = nullptr;
+  std::unique_ptr<DecodedFrameReader> reader_;
+  BgrConverter converter_;  // the decoding thread's
+  cv::Size work_;
   FrameRange range_;
   Prepare prepare_;
   size_t depth_;
@@ -101,6 +138,7 @@ class FrameProducer {
   std::mutex mutex_;
   std::condition_variable changed_;
   std::deque<Item> queue_;
+  std::vector<cv::Mat> spare_;  // frames handed back by the caller
   bool done_ = false, stop_ = false;
   std::exception_ptr error_;
 };
@@ -108,16 +146,35 @@ class FrameProducer {
 // Frames the mask pass may decode ahead while the background is still being
 // sampled on the other core: about 192 MB of them (31 at 1080p), never fewer
 // than 4.
-size_t lookahead_depth(cv::Size frame_size) {
-  const double frame_bytes = 3.0 * frame_size.area() * (1.0 + 1.0 / 16);
-  return static_cast<size_t>(std::clamp(192.0 * 1024 * 1024 / std::max(1.0, frame_bytes), 4.0, 48.0));
+size_t lookahead_depth(double frame_bytes) {
+  return static_cast<size_t>(std::clamp(192.0 * 1024 * 1024 / std::max(1.0, frame_bytes), 4.0, 64.0));
 }
 
-// Encodes and writes mask PNGs on its own thread (a 1080p mask costs a few
-// milliseconds to compress), so the extraction thread goes on with the next
-// frame. Errors surface on the next write() or at finish().
+// The fast path's frames: kept as decoded (YUV 4:2:0, half the bytes of BGR)
+// with their working-size image, full-resolution pixels converted only where
+// the extractor asks; or, for a file the direct reader cannot serve (rotated
+// video; KAGEMUSHA_NO_FAST_SAMPLER=1), VideoSource's BGR frames.
+std::unique_ptr<FrameProducer> fast_path_producer(const fs::path& path, FrameRange range, cv::Size frame_size,
+                                                  cv::Size work, std::optional<VideoSource>& own_video) {
+  const double working_bytes = 3.0 * work.area();
+  if (!std::getenv("KAGEMUSHA_NO_FAST_SAMPLER")) {
+    if (auto reader = DecodedFrameReader::open(path, range))
+      return std::make_unique<FrameProducer>(std::move(reader), range, work,
+                                             lookahead_depth(1.5 * frame_size.area() + working_bytes));
+  }
+  own_video.emplace(path);
+  return std::make_unique<FrameProducer>(*own_video, range, [work](const cv::Mat& f) { return to_working_size(f, work); },
+                                         lookahead_depth(3.0 * frame_size.area() + working_bytes));
+}
+
+// Makes and writes mask PNGs on its own thread, so the extraction thread goes
+// on with the next frame: a job may be just the mask to encode, or the whole
+// full-resolution half of the extraction (SilhouetteExtractor::outline).
+// Errors surface on the next write() or at finish().
 class MaskWriter {
  public:
+  // Returns the mask to write; runs on the writer's thread with its converter.
+  using MaskJob = std::function<cv::Mat(BgrConverter&)>;
   MaskWriter() : thread_([this] { run(); }) {}
   ~MaskWriter() {
     {
@@ -128,10 +185,13 @@ class MaskWriter {
     thread_.join();
   }
   void write(fs::path path, cv::Mat mask) {
+    write(std::move(path), [mask](BgrConverter&) { return mask; });
+  }
+  void write(fs::path path, MaskJob job) {
     std::unique_lock<std::mutex> lock(mutex_);
     changed_.wait(lock, [this] { return queue_.size() < kDepth || error_; });
     if (error_) std::rethrow_exception(error_);
-    queue_.push_back({std::move(path), std::move(mask)});
+    queue_.push_back({std::move(path), std::move(job)});
     changed_.notify_all();
   }
   // Waits until every queued mask is on disk; rethrows the first error.
@@ -147,13 +207,13 @@ class MaskWriter {
     for (;;) {
       changed_.wait(lock, [this] { return !queue_.empty() || closing_; });
       if (queue_.empty()) return;
-      auto [path, mask] = std::move(queue_.front());
+      auto [path, job] = std::move(queue_.front());
       queue_.pop_front();
       busy_ = true;
       lock.unlock();
       std::exception_ptr failure;
       try {
-        write_mask_png(path, mask);
+        write_mask_png(path, job(converter_));
       } catch (...) {
         failure = std::current_exception();
       }
@@ -167,7 +227,8 @@ class MaskWriter {
   static constexpr size_t kDepth = 8;
   std::mutex mutex_;
   std::condition_variable changed_;
-  std::deque<std::pair<fs::path, cv::Mat>> queue_;
+  std::deque<std::pair<fs::path, MaskJob>> queue_;
+  BgrConverter converter_;  // this thread's
   bool busy_ = false, closing_ = false;
   std::exception_ptr error_;
   std::thread thread_;  // last: starts after the members it uses exist
@@ -256,9 +317,7 @@ BackgroundSamples sample_background(VideoSource& video, FrameRange range, int wa
       samples.working.push_back(frame.clone());
       return;
     }
-    cv::Mat small;
-    cv::resize(frame, small, work, 0, 0, cv::INTER_AREA);
-    samples.working.push_back(small);
+    samples.working.push_back(to_working_size(frame, work).clone());
     if (full_pick(k)) samples.full.push_back(frame.clone());
   };
   std::vector<int> source_picks;
@@ -638,6 +697,54 @@ nlohmann::json SilhouetteJobReport::to_json() const {
           {"warnings", warnings}};
 }
 
+// The fast path's mask pass as a pipeline: this thread follows the person at
+// the working size, frame after frame (each frame depends on the one
+// before); the writer's thread makes each located frame's full-resolution
+// mask (SilhouetteExtractor::outline), its contact-sheet tile and its PNG;
+// the decoding thread runs ahead of both. Returns each frame's result
+// without its mask (that is on disk) and adds the tiles to `sheet`.
+std::vector<SilhouetteResult> pipelined_mask_pass(SilhouetteExtractor& extractor, FrameProducer& producer,
+                                                  FrameRange range, const fs::path& staging,
+                                                  const std::vector<int>& sheet_picks,
+                                                  std::vector<ContactSheetTile>& sheet,
+                                                  const ProgressCallback& progress) {
+  std::vector<SilhouetteResult> results(static_cast<size_t>(range.size()));
+  std::vector<ContactSheetTile> tiles(sheet_picks.size());
+  const SilhouetteExtractor& outliner = extractor;  // the writer's thread uses only outline(), a const member
+  MaskWriter writer;
+  cv::Mat frame, working;
+  DecodedFrame decoded;
+  size_t next_sheet = 0;
+  int i = 0;
+  for (; i < range.size() && producer.next(frame, &working, &decoded); ++i) {
+    SilhouetteExtractor::LocatedPerson located = extractor.locate(working);
+    const int tile = next_sheet < sheet_picks.size() && sheet_picks[next_sheet] == i ? static_cast<int>(next_sheet++) : -1;
+    const int index = range.begin + i;
+    writer.write(staging / mask_relative_path(index),
+                 [&outliner, &results, &tiles, located, frame, decoded, i, tile, index](BgrConverter& converter) mutable {
+                   cv::Mat full = frame;
+                   const auto region = [&](const cv::Rect& r) {
+                     return decoded.empty() ? full(r) : converter.region(decoded, r);
+                   };
+                   outliner.outline(region, located);
+                   if (tile >= 0) {
+                     if (!decoded.empty()) converter.whole(decoded, decoded.size(), full);
+                     tiles[static_cast<size_t>(tile)] = sheet_tile(full, located.result.mask, "frame " + std::to_string(index));
+                   }
+                   const cv::Mat mask = located.result.mask;
+                   located.result.mask.release();
+                   results[static_cast<size_t>(i)] = located.result;
+                   return mask;
+                 });
+    report_progress(progress, 0.05 + 0.92 * (i + 1) / range.size(),
+                    "masks: frame " + std::to_string(i + 1) + "/" + std::to_string(range.size()));
+  }
+  writer.finish();
+  results.resize(static_cast<size_t>(i));
+  for (size_t k = 0; k < next_sheet; ++k) sheet.push_back(std::move(tiles[k]));
+  return results;
+}
+
 SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const ProgressCallback& progress) {
   const auto start = Clock::now();
   if (o.output_take.empty()) throw InputError("no output take folder given (-o TAKE)");
@@ -670,12 +777,10 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
   // size, into a bounded buffer; the fast path takes them over.
   const cv::Size work = working_size(frame_size, o.params.work_long_side);
   const FrameProducer::Prepare shrink_frame = [work](const cv::Mat& f) { return to_working_size(f, work); };
-  std::optional<VideoSource> ahead_video;
+  std::optional<VideoSource> fast_path_video;
   std::unique_ptr<FrameProducer> ahead;
-  if (o.mattes.empty() && o.clean_plate.empty() && (o.mode == "fast" || o.mode == "auto")) {
-    ahead_video.emplace(o.video);
-    ahead = std::make_unique<FrameProducer>(*ahead_video, range, shrink_frame, lookahead_depth(frame_size));
-  }
+  if (o.mattes.empty() && o.clean_plate.empty() && (o.mode == "fast" || o.mode == "auto"))
+    ahead = fast_path_producer(o.video, range, frame_size, work, fast_path_video);
 
   // Background, or the user's mattes.
   std::optional<BackgroundModel> background;
@@ -797,11 +902,29 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
     else if (background)
       extractor.emplace(*background, params);
     std::unique_ptr<FrameProducer> producer = std::move(ahead);
+    const bool fast_path = matte_files.empty() && rep.mode_used == "fast" && !outline_every_frame;
+    if (!producer && fast_path) producer = fast_path_producer(o.video, range, frame_size, work, fast_path_video);
     if (!producer) producer = std::make_unique<FrameProducer>(video, range, extractor ? shrink_frame : nullptr);
+    // One frame's bookkeeping, once its mask is made.
+    auto record = [&](int i, const SilhouetteResult& r) {
+      TakeFrame tf;
+      tf.index = range.begin + i;
+      tf.mask = mask_relative_path(tf.index);
+      tf.quality = quality_of(r);
+      take.frames.push_back(tf);
+      rep.frames_without_person += r.found ? 0 : 1;
+      rep.frames_with_second_person += r.second_person ? 1 : 0;
+      area_sum += r.area_fraction;
+    };
+    if (fast_path) {
+      const std::vector<SilhouetteResult> results =
+          pipelined_mask_pass(*extractor, *producer, range, staging, sheet_picks, sheet, progress);
+      for (size_t i = 0; i < results.size(); ++i) record(static_cast<int>(i), results[i]);
+    }
     MaskWriter writer;
     cv::Rect last_outline;  // mode quality: the previous frame's outline
     cv::Mat frame, working_frame;
-    for (int i = 0; producer->next(frame, &working_frame); ++i) {
+    for (int i = 0; !fast_path && producer->next(frame, &working_frame); ++i) {
       SilhouetteResult r;
       if (!matte_files.empty()) {
         r.mask = read_matte(matte_files[static_cast<size_t>(i)], frame_size);
@@ -849,17 +972,10 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
                                  o.params.foreground, last_outline, r);
       }
       const int index = range.begin + i;
-      TakeFrame tf;
-      tf.index = index;
-      tf.mask = mask_relative_path(index);
-      tf.quality = quality_of(r);
       auto tw = Clock::now();
-      writer.write(staging / tf.mask, r.mask);
+      writer.write(staging / mask_relative_path(index), r.mask);
       write_s += seconds_since(tw);
-      take.frames.push_back(tf);
-      rep.frames_without_person += r.found ? 0 : 1;
-      rep.frames_with_second_person += r.second_person ? 1 : 0;
-      area_sum += r.area_fraction;
+      record(i, r);
       if (next_sheet < sheet_picks.size() && sheet_picks[next_sheet] == i) {
         sheet.push_back(sheet_tile(frame, r.mask, "frame " + std::to_string(index)));
         ++next_sheet;
@@ -869,6 +985,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
                                                    : "masks: frame ";
       report_progress(progress, base + (0.97 - base) * (i + 1) / range.size(),
              what + std::to_string(i + 1) + "/" + std::to_string(range.size()));
+      producer->recycle(std::move(frame));
     }
     writer.finish();
     if (std::getenv("KAGEMUSHA_TIMING")) fprintf(stderr, "process %.3f write %.3f loop-end %.3f\n", process_s, write_s, seconds_since(start));

@@ -100,8 +100,7 @@ cv::Mat SilhouetteExtractor::select_and_fill(const cv::Mat& binary, SilhouetteRe
   return person.mask;
 }
 
-void SilhouetteExtractor::finish(const cv::Mat& frame, const cv::Mat& small_mask, const cv::Mat& small_score,
-                                 bool refine, SilhouetteResult& result) {
+void SilhouetteExtractor::keep_track(const cv::Mat& small_mask, const cv::Mat& small_score, SilhouetteResult& result) {
   previous_small_ = small_mask.clone();
   if (result.found) {
     previous_box_ = cv::boundingRect(small_mask);
@@ -109,33 +108,44 @@ void SilhouetteExtractor::finish(const cv::Mat& frame, const cv::Mat& small_mask
     previous_box_.reset();
   }
   result.confidence = evidence_fraction(small_mask, small_score);
+  const cv::Size frame_size = background_full_.size();
+  result.box = result.found ? scale_rect(*previous_box_, static_cast<double>(frame_size.width) / work_size_.width,
+                                         static_cast<double>(frame_size.height) / work_size_.height, frame_size)
+                            : cv::Rect();
+}
 
+void SilhouetteExtractor::outline(const FullResolutionRegion& region, const cv::Mat& small_mask, bool refine,
+                                  SilhouetteResult& result) const {
   // Full resolution only inside the person's box: everything outside is 0,
   // and 1080p frames are 16x the working size.
-  cv::Mat full = cv::Mat::zeros(frame.size(), CV_8U);
-  const double sx = static_cast<double>(frame.cols) / work_size_.width;
-  const double sy = static_cast<double>(frame.rows) / work_size_.height;
+  const cv::Size frame_size = background_full_.size();
+  cv::Mat full = cv::Mat::zeros(frame_size, CV_8U);
+  const double sx = static_cast<double>(frame_size.width) / work_size_.width;
+  const double sy = static_cast<double>(frame_size.height) / work_size_.height;
   if (result.found) {
     const cv::Rect small_roi = (cv::boundingRect(small_mask) + cv::Size(4, 4) - cv::Point(2, 2)) &
                                cv::Rect(0, 0, work_size_.width, work_size_.height);
-    const cv::Rect roi = scale_rect(small_roi, sx, sy, frame.size());
+    const cv::Rect roi = scale_rect(small_roi, sx, sy, frame_size);
     const cv::Mat up = upsampled(small_mask, small_roi, roi, sx, sy);
     cv::Mat full_roi = full(roi);
     full_roi.setTo(255, up >= 128);
-    if (refine && params_.refine_boundary && frame.size() != work_size_) {
+    if (refine && params_.refine_boundary && frame_size != work_size_) {
       // The interpolated transition zone marks where the low-resolution answer
       // is uncertain; widen it a little and decide those pixels at full resolution.
       cv::Mat band = (up > 0) & (up < 255);
       cv::dilate(band, band, disc(1));
-      const BackgroundModel& bg = background_full_;
-      cv::Mat frame_roi = frame(roi);
-      refine_in_band_roi(frame_roi, bg, roi.tl(), params_.foreground, band, params_.keep_threshold, full_roi);
+      const cv::Mat frame_roi = region(roi);
+      refine_in_band_roi(frame_roi, background_full_, roi.tl(), params_.foreground, band, params_.keep_threshold,
+                         full_roi);
       cv::morphologyEx(full_roi, full_roi, cv::MORPH_OPEN, disc(1));
     }
   }
   result.mask = full;
-  result.box = result.found ? scale_rect(*previous_box_, sx, sy, frame.size()) : cv::Rect();
   result.area_fraction = static_cast<double>(cv::countNonZero(full)) / static_cast<double>(full.total());
+}
+
+void SilhouetteExtractor::outline(const FullResolutionRegion& region, LocatedPerson& located) const {
+  outline(region, located.small_mask, true, located.result);
 }
 
 SilhouetteExtractor::SilhouetteExtractor(const BackgroundModel& full_resolution_background,
@@ -150,22 +160,55 @@ SilhouetteExtractor::SilhouetteExtractor(const BackgroundModel& full_resolution_
 
 cv::Mat to_working_size(const cv::Mat& frame, cv::Size work) {
   if (frame.size() == work) return frame;
-  cv::Mat small;
-  cv::resize(frame, small, work, 0, 0, cv::INTER_AREA);
+  // Area averaging, first by exact 2x2 halvings while the frame is at least
+  // twice the working size: OpenCV vectorises only that case of INTER_AREA,
+  // and its general path costs four times as much on a 1080p frame. Shrinking
+  // by a power of two (1080p to a quarter) this way is the same box average,
+  // up to one level of rounding.
+  cv::Mat small = frame;
+  while (small.cols >= 2 * work.width && small.rows >= 2 * work.height && small.cols % 2 == 0 && small.rows % 2 == 0) {
+    cv::Mat half;
+    cv::resize(small, half, cv::Size(small.cols / 2, small.rows / 2), 0, 0, cv::INTER_AREA);
+    small = half;
+  }
+  if (small.size() != work) {
+    cv::Mat resized;
+    cv::resize(small, resized, work, 0, 0, cv::INTER_AREA);
+    small = resized;
+  }
   return small;
 }
 
 cv::Mat SilhouetteExtractor::shrink(const cv::Mat& frame) const { return to_working_size(frame, work_size_); }
 
+namespace {
+
+SilhouetteExtractor::FullResolutionRegion region_of(const cv::Mat& frame) {
+  return [&frame](const cv::Rect& r) { return frame(r); };
+}
+
+}  // namespace
+
 SilhouetteResult SilhouetteExtractor::process(const cv::Mat& frame, const cv::Mat& working_frame) {
-  if (frame.size() != background_full_.size())
-    throw InputError("frame size " + std::to_string(frame.cols) + "x" + std::to_string(frame.rows) +
+  return process(frame.size(), region_of(frame), working_frame.empty() ? shrink(frame) : working_frame);
+}
+
+SilhouetteResult SilhouetteExtractor::process(cv::Size frame_size, const FullResolutionRegion& region,
+                                              const cv::Mat& working_frame) {
+  if (frame_size != background_full_.size())
+    throw InputError("frame size " + std::to_string(frame_size.width) + "x" + std::to_string(frame_size.height) +
                      " differs from the background's; is the clean plate from this camera?");
-  if (!working_frame.empty() && working_frame.size() != work_size_)
+  LocatedPerson located = locate(working_frame);
+  outline(region, located);
+  return located.result;
+}
+
+SilhouetteExtractor::LocatedPerson SilhouetteExtractor::locate(const cv::Mat& working_frame) {
+  if (working_frame.size() != work_size_)
     throw InputError("working frame is " + std::to_string(working_frame.cols) + "x" +
                      std::to_string(working_frame.rows) + ", expected the working size " +
                      std::to_string(work_size_.width) + "x" + std::to_string(work_size_.height));
-  const cv::Mat small = working_frame.empty() ? shrink(frame) : working_frame;
+  const cv::Mat& small = working_frame;
   const cv::Mat score = foreground_score(small, background_small_, params_.foreground);
 
   // Hysteresis: next to last frame's person a weaker difference suffices, which
@@ -173,19 +216,21 @@ SilhouetteResult SilhouetteExtractor::process(const cv::Mat& frame, const cv::Ma
   cv::Mat binary = score > 1.0f;
   if (!previous_small_.empty()) binary |= (score > params_.keep_threshold) & dilated(previous_small_, 2);
 
-  SilhouetteResult result;
-  const cv::Mat mask = select_and_fill(binary, result);
+  LocatedPerson located;
+  located.small_mask = select_and_fill(binary, located.result);
   if (params_.adapt_rate > 0) {
-    const cv::Mat near_person = within_square(mask, std::max(3, work_size_.height / 40));
+    const cv::Mat near_person = within_square(located.small_mask, std::max(3, work_size_.height / 40));
     background_small_.adapt(small, near_person | (score > params_.keep_threshold), params_.adapt_rate);
   }
-  finish(frame, mask, score, true, result);
-  return result;
+  keep_track(located.small_mask, score, located.result);
+  return located;
 }
 
 SilhouetteResult SilhouetteExtractor::process_propagated(const cv::Mat& frame, const cv::Mat& prior) {
-  cv::Mat small;
-  cv::resize(frame, small, work_size_, 0, 0, cv::INTER_AREA);
+  if (frame.size() != background_full_.size())
+    throw InputError("frame size " + std::to_string(frame.cols) + "x" + std::to_string(frame.rows) +
+                     " differs from the background's");
+  const cv::Mat small = shrink(frame);
   const cv::Mat score = foreground_score(small, background_small_, params_.foreground);
   SilhouetteResult result;
 
@@ -193,7 +238,8 @@ SilhouetteResult SilhouetteExtractor::process_propagated(const cv::Mat& frame, c
   if (seed.empty() || cv::countNonZero(seed) == 0) seed = prior;
   if (seed.empty() || cv::countNonZero(seed) == 0) {
     cv::Mat mask = select_and_fill(score > 1.0f, result);
-    finish(frame, mask, score, false, result);
+    keep_track(mask, score, result);
+    outline(region_of(frame), mask, false, result);
     return result;
   }
   const cv::Rect seed_box = cv::boundingRect(seed);
@@ -218,7 +264,8 @@ SilhouetteResult SilhouetteExtractor::process_propagated(const cv::Mat& frame, c
   roi_fg.copyTo(binary(roi));
 
   const cv::Mat mask = select_and_fill(binary, result);
-  finish(frame, mask, score, false, result);
+  keep_track(mask, score, result);
+  outline(region_of(frame), mask, false, result);
   return result;
 }
 

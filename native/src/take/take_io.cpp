@@ -1,6 +1,12 @@
 #include "kagemusha/take/take_io.h"
 
+#include <cstdint>
 #include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <string>
+
+#include <zlib.h>
 
 #include <opencv2/imgcodecs.hpp>
 
@@ -33,6 +39,76 @@ void check_payload_files(const Take& take, const fs::path& take_dir) {
       throw FormatError((take_dir / kTakeManifestName).string(), "frames[" + std::to_string(i) + "].mask",
                         "file '" + mask + "' is missing from the take folder");
   }
+}
+
+void append_u32(std::string& out, uint32_t v) {
+  const char bytes[4] = {static_cast<char>(v >> 24), static_cast<char>(v >> 16), static_cast<char>(v >> 8),
+                         static_cast<char>(v)};
+  out.append(bytes, 4);
+}
+
+// One PNG chunk: length, type, data, CRC-32 of type and data.
+void append_chunk(std::string& out, const char* type, const std::string& data) {
+  append_u32(out, static_cast<uint32_t>(data.size()));
+  const std::string body = std::string(type, 4) + data;
+  out += body;
+  append_u32(out, static_cast<uint32_t>(crc32(0L, reinterpret_cast<const Bytef*>(body.data()),
+                                               static_cast<uInt>(body.size()))));
+}
+
+// A mask row (any non-zero value is the person) as 1-bit pixels, most
+// significant bit first, behind PNG's per-row filter byte (0: none).
+void pack_row(const uint8_t* src, int width, uint8_t* dst) {
+  *dst++ = 0;
+  int x = 0;
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+  // Eight pixels at a time: fold each byte's bits into its lowest, then one
+  // multiply gathers the eight lowest bits of the word into its top byte.
+  for (; x + 8 <= width; x += 8) {
+    uint64_t word;
+    std::memcpy(&word, src + x, 8);
+    if (word == 0) {
+      *dst++ = 0;
+      continue;
+    }
+    word |= word >> 4;
+    word |= word >> 2;
+    word |= word >> 1;
+    *dst++ = static_cast<uint8_t>(((word & 0x0101010101010101ULL) * 0x8040201008040201ULL) >> 56);
+  }
+#endif
+  for (; x < width; x += 8) {
+    uint8_t bits = 0;
+    for (int k = 0; k < 8 && x + k < width; ++k) bits |= (src[x + k] != 0 ? 1 : 0) << (7 - k);
+    *dst++ = bits;
+  }
+}
+
+// The whole mask as a 1-bit greyscale PNG. Written here rather than through
+// OpenCV, whose bilevel PNGs go through libpng's per-pixel packing and
+// per-row compression: three times as long for a 1080p mask, and the mask
+// pass writes one per frame.
+std::string encode_bilevel_png(const cv::Mat& mask) {
+  const size_t row_bytes = 1 + (static_cast<size_t>(mask.cols) + 7) / 8;
+  std::string raw(row_bytes * static_cast<size_t>(mask.rows), '\0');
+  for (int y = 0; y < mask.rows; ++y)
+    pack_row(mask.ptr<uint8_t>(y), mask.cols, reinterpret_cast<uint8_t*>(&raw[row_bytes * static_cast<size_t>(y)]));
+  uLongf packed_size = compressBound(static_cast<uLong>(raw.size()));
+  std::string packed(packed_size, '\0');
+  if (compress2(reinterpret_cast<Bytef*>(&packed[0]), &packed_size, reinterpret_cast<const Bytef*>(raw.data()),
+                static_cast<uLong>(raw.size()), 1) != Z_OK)
+    throw FileError("cannot compress a mask of " + std::to_string(mask.cols) + "x" + std::to_string(mask.rows));
+  packed.resize(packed_size);
+
+  std::string header;
+  append_u32(header, static_cast<uint32_t>(mask.cols));
+  append_u32(header, static_cast<uint32_t>(mask.rows));
+  header += std::string("\x01\x00\x00\x00\x00", 5);  // bit depth 1, greyscale, deflate, no filter, no interlace
+  std::string png("\x89PNG\r\n\x1a\n", 8);
+  append_chunk(png, "IHDR", header);
+  append_chunk(png, "IDAT", packed);
+  append_chunk(png, "IEND", "");
+  return png;
 }
 
 }  // namespace
@@ -73,8 +149,12 @@ void write_take(const fs::path& take_dir, const Take& take,
 void write_mask_png(const fs::path& path, const cv::Mat& mask) {
   CV_Assert(mask.type() == CV_8U);
   fs::create_directories(path.parent_path());
-  const std::vector<int> bilevel = {cv::IMWRITE_PNG_BILEVEL, 1, cv::IMWRITE_PNG_COMPRESSION, 1};
-  if (!cv::imwrite(path.string(), mask, bilevel)) throw FileError("cannot write mask '" + path.string() + "'");
+  if (mask.empty()) throw InputError("cannot write an empty mask to '" + path.string() + "'");
+  const std::string png = encode_bilevel_png(mask);
+  std::ofstream out(path, std::ios::binary | std::ios::trunc);
+  out.write(png.data(), static_cast<std::streamsize>(png.size()));
+  out.close();
+  if (!out) throw FileError("cannot write mask '" + path.string() + "' (disk full or no permission?)");
 }
 
 cv::Mat read_mask_png(const fs::path& path) {

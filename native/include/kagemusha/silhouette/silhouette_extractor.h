@@ -11,6 +11,7 @@
 // colour model and mask are carried from frame to frame with GrabCut, seeded by
 // the previous mask and by motion evidence. See SilhouetteJob for how the two
 // are combined over a clip.
+#include <functional>
 #include <optional>
 
 #include <opencv2/core.hpp>
@@ -58,6 +59,23 @@ class SilhouetteExtractor {
   // may be the frame already shrunk with shrink() (e.g. on a decoding
   // thread); empty = shrink it here.
   SilhouetteResult process(const cv::Mat& frame, const cv::Mat& working_frame = cv::Mat());
+  // The same, for a frame whose full-resolution pixels are only fetched
+  // where needed (`region` gives those of a rectangle of the frame): the
+  // extractor looks at full resolution only around the person's outline.
+  using FullResolutionRegion = std::function<cv::Mat(const cv::Rect&)>;
+  SilhouetteResult process(cv::Size frame_size, const FullResolutionRegion& region, const cv::Mat& working_frame);
+
+  // process() in two halves, for callers that pipeline them: locate() follows
+  // the person at the working size (frames in clip order: it carries the
+  // track and adapts the background); outline() makes the full-resolution
+  // mask of a located frame and may run on another thread while later
+  // frames are located (it reads only what the constructor set up).
+  struct LocatedPerson {
+    SilhouetteResult result;  // all but mask and area_fraction, which outline() adds
+    cv::Mat small_mask;       // working resolution, 0/255
+  };
+  LocatedPerson locate(const cv::Mat& working_frame);
+  void outline(const FullResolutionRegion& region, LocatedPerson& located) const;
 
   // The frame at the working resolution, as process() sees it.
   cv::Mat shrink(const cv::Mat& frame) const;
@@ -72,8 +90,9 @@ class SilhouetteExtractor {
 
  private:
   cv::Mat select_and_fill(const cv::Mat& binary, SilhouetteResult& result);
-  void finish(const cv::Mat& frame, const cv::Mat& small_mask, const cv::Mat& small_score, bool refine,
-              SilhouetteResult& result);
+  void keep_track(const cv::Mat& small_mask, const cv::Mat& small_score, SilhouetteResult& result);
+  void outline(const FullResolutionRegion& region, const cv::Mat& small_mask, bool refine,
+               SilhouetteResult& result) const;
 
   SilhouetteParams params_;
   BackgroundModel background_full_;
