@@ -96,11 +96,11 @@ def init_take(native, clip, tmp_path_factory):
     native.SilhouetteDatabase.build(poses=150).save(db)
     result = subprocess.run(run + ["init", take, "-q", "--database", db], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr[-2000:]
-    return take, json.loads(result.stdout)
+    return take, json.loads(result.stdout), db
 
 
 def test_cli_init_writes_poses_confidences_and_height(native, init_take, clip):
-    take, report = init_take
+    take, report, _ = init_take
     manifest = native.read_take(take)
     assert native.validate_take(take) == []
     posed = [f for f in manifest["frames"] if f["pose"]]
@@ -120,6 +120,19 @@ def test_cli_init_writes_poses_confidences_and_height(native, init_take, clip):
     assert json.loads(info.stdout)["initial_pose"]["confident_frames"] == confident
 
 
+def test_height_from_the_floor_without_confident_frames(native, init_take, tmp_path):
+    """A person who jumps or turns on one spot may give no confident frame: every frame whose model
+    fits its mask then votes on the height (lower quartile: feet in the air ask for more)."""
+    take = str(tmp_path / "take")
+    shutil.copytree(init_take[0], take)
+    result = subprocess.run([sys.executable, os.path.join(REPO, "kagemusha"), "init", take, "-q",
+                             "--confident", "1.01", "--database", init_take[2]], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-2000:]
+    body = native.read_take(take)["body_model"]
+    assert body["height_source"] == "floor_plane_all_frames", body
+    assert 1.45 < body["height"] < 1.95, body["height"]  # the actor is 1.68 m
+
+
 def test_cli_init_errors_are_clear(native, tmp_path):
     run = [sys.executable, os.path.join(REPO, "kagemusha"), "init"]
     result = subprocess.run(run + [str(tmp_path / "nope")], capture_output=True, text=True)
@@ -131,7 +144,7 @@ def test_cli_init_errors_are_clear(native, tmp_path):
 
 
 def test_manual_initial_pose_in_blender(native, init_take, blender_binary, tmp_path):
-    take, report = init_take
+    take, report, _ = init_take
     copy = str(tmp_path / "take")
     shutil.copytree(take, copy)
     frame = report["best_frame"]

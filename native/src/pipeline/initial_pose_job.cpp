@@ -62,6 +62,23 @@ SilhouetteDatabase load_or_build_database(const fs::path& path, const ProgressCa
   return db;
 }
 
+// Model-vs-mask IoU above which a frame may vote on the height from the
+// floor when too few frames are confident.
+constexpr double kFloorFallbackIou = 0.6;
+
+// The median of the values within +-`relative` of the value that has the
+// most such neighbours.
+double densest_cluster_median(const std::vector<double>& values, double relative) {
+  std::vector<double> best;
+  for (const double centre : values) {
+    std::vector<double> near;
+    for (const double v : values)
+      if (std::abs(v - centre) <= relative * centre) near.push_back(v);
+    if (near.size() > best.size()) best = near;
+  }
+  return median(best);
+}
+
 InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const ProgressCallback& progress) {
   const auto t0 = Clock::now();
   Take take = read_take(o.take);
@@ -98,15 +115,28 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
   double scale = 1.0;
   rep.height_source = o.height > 0 ? "given" : "default";
   if (o.height <= 0 && camera.source == "calibration") {
-    std::vector<double> scales;
-    for (const Estimate& e : estimates)
-      if (e.pose.confidence >= o.confident)
-        if (const auto s = floor_scale(start_shape, e.pose.refined, camera)) scales.push_back(*s);
-    const double s = median(scales);
-    if (scales.size() >= 3 && s * start_shape.height > 1.2 && s * start_shape.height < 2.2) {
+    std::vector<double> scales, fallback;
+    for (const Estimate& e : estimates) {
+      const auto s = floor_scale(start_shape, e.pose.refined, camera);
+      if (!s) continue;
+      if (e.pose.confidence >= o.confident) scales.push_back(*s);
+      if (e.pose.iou_refined >= kFloorFallbackIou && !e.pose.truncated) fallback.push_back(*s);
+    }
+    double s = median(scales);
+    rep.height_source = "floor_plane";
+    if (scales.size() < 3 && fallback.size() >= 5) {
+      // No (or too few) confident frames, as with a person who jumps or
+      // turns on one spot: every frame whose model fits its mask well votes.
+      // Frames with a foot on the floor agree with each other; frames with
+      // both feet in the air ask for larger scales, each its own (it would be
+      // pushed down to the floor). So the densest cluster of votes wins.
+      s = densest_cluster_median(fallback, 0.03);
+      rep.height_source = "floor_plane_all_frames";
+    }
+    if ((scales.size() >= 3 || fallback.size() >= 5) && s * start_shape.height > 1.2 && s * start_shape.height < 2.2) {
       scale = s;
-      rep.height_source = "floor_plane";
     } else {
+      rep.height_source = o.height > 0 ? "given" : "default";
       take.warnings.push_back("initial pose: could not estimate the person's height from the floor; using 1.70 m");
     }
   }
