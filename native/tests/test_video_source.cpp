@@ -8,6 +8,7 @@
 #include "kagemusha/acquire/decoded_frame_reader.h"
 #include "kagemusha/acquire/reference_frame_sampler.h"
 #include "kagemusha/acquire/video_source.h"
+#include "kagemusha/pipeline/silhouette_job.h"
 #include "kagemusha/util/errors.h"
 #include "test_helpers.h"
 
@@ -93,6 +94,31 @@ TEST(VideoSource, DetectsATruncatedFile) {
     EXPECT_NE(std::string(e.what()).find("truncated"), std::string::npos) << e.what();
   }
   EXPECT_TRUE(threw) << "decoded " << decoded << " frames of a cut file without complaint";
+
+  // The direct reader of the mask pass stops where the data stops, and the
+  // silhouette stage says so and writes no take.
+  if (auto reader = DecodedFrameReader::open(cut, FrameRange{0, 60})) {
+    DecodedFrame frame;
+    int read = 0;
+    try {
+      while (reader->next(frame)) ++read;
+    } catch (const VideoError&) {
+    }
+    EXPECT_LT(read, 60);
+  }
+  SilhouetteJobOptions o;
+  o.video = cut;
+  o.output_take = dir.path() / "take";
+  o.mode = "fast";
+  try {
+    run_silhouette_job(o, nullptr);
+    FAIL() << "a cut file gave a take";
+  } catch (const Error& e) {
+    EXPECT_TRUE(std::string(e.what()).find("truncated") != std::string::npos ||
+                std::string(e.what()).find("ended after") != std::string::npos)
+        << e.what();
+  }
+  EXPECT_FALSE(fs::exists(o.output_take));
 }
 
 TEST(VideoSource, ReadsTheSharedFootage) {

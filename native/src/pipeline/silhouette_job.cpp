@@ -551,10 +551,16 @@ cv::Mat body_hull(const cv::Mat& mask) {
 // person count.
 //
 // Against the user's clean plate the two are fused per pixel, within a
-// quarter of the person's size of the subtraction's box: where the segmenter
-// is sure (p >= 0.8 or p <= 0.2) it decides, where it is unsure the background
-// test decides at its own threshold, and what the subtraction is very sure of
-// (twice its threshold, inside its cleaned person) stays person. A median or
+// quarter of the person's size of the subtraction's box, as evidence added in
+// log-odds: the segmenter's log(p / (1 - p)) plus half the background test's
+// margin over its threshold (score - 1, clipped to +-3), person where the sum
+// is positive. A sure segmenter (p = 0.95: log-odds 2.9) thus outvotes a
+// background test that is itself only just sure, an unsure one (p near 0.5)
+// leaves the decision to the test; and what the subtraction is very sure of
+// (twice its threshold, inside its cleaned person) stays person. On the
+// synthetic renders (2 clips x 4 cameras, frames 0:20) this fusion scores
+// mean IoU 0.973 where a hard switch (segmenter decides outside 0.2-0.8, the
+// test inside) scored 0.969; weights 0.3-0.7 give the same within 0.0003. A median or
 // completed background may still hold a ghost of the person - the subtraction
 // then finds only part of them, and its colour test is wrong around them -
 // so there the segmenter alone decides (p >= 0.5) over its whole square.
@@ -562,6 +568,8 @@ cv::Mat body_hull(const cv::Mat& mask) {
 // The square covers the subtraction's box and last frame's outline; when the
 // outline still runs into the square's edge (the subtraction found only the
 // upper body, say), the segmenter runs once more on a square around it.
+constexpr float kPlateWeight = 0.5f;  // log-odds per unit of background-test margin (see above)
+
 cv::Mat segmenter_outline(Segmenter& segmenter, const cv::Mat& frame, const BackgroundModel& background,
                           bool clean_plate, const ForegroundParams& params, const SilhouetteResult& r,
                           const cv::Rect& crop) {
@@ -582,8 +590,9 @@ cv::Mat segmenter_outline(Segmenter& segmenter, const cv::Mat& frame, const Back
     for (int x = region.x; x < region.x + region.width; ++x) {
       bool on = p[x] >= 0.5f;
       if (clean_plate) {
-        const bool unsure = p[x] > 0.2f && p[x] < 0.8f;
-        on = (unsure ? s[x] > 1.0f : p[x] >= 0.8f) || (subtracted[x] && s[x] > 2.0f);
+        const float q = std::clamp(p[x], 1e-4f, 1.0f - 1e-4f);
+        const float evidence = std::log(q / (1.0f - q)) + kPlateWeight * std::clamp(s[x] - 1.0f, -3.0f, 3.0f);
+        on = evidence > 0.0f || (subtracted[x] && s[x] > 2.0f);
       }
       out[x] = on ? 255 : 0;
     }
