@@ -133,6 +133,41 @@ TEST(Background, MedianOfFewFullSizeFramesIsThePerPixelMedian) {
   EXPECT_EQ(wrong, 0);
 }
 
+TEST(Background, MedianAndSpreadOfManyFramesArePerPixel) {
+  // 31 frames (the sampler's count) and 12 (an even count: the upper median),
+  // of small values so that the spread stays under the cap of 12 grey levels.
+  for (const int count : {31, 12}) {
+    std::mt19937 rng(static_cast<unsigned>(count));
+    std::uniform_int_distribution<int> value(100, 110);
+    std::vector<cv::Mat> frames(static_cast<size_t>(count), cv::Mat());
+    for (auto& f : frames) {
+      f.create(19, 29, CV_8UC3);
+      for (int y = 0; y < f.rows; ++y)
+        for (int x = 0; x < f.cols; ++x) f.at<cv::Vec3b>(y, x) = cv::Vec3b(value(rng), value(rng), value(rng));
+    }
+    const BackgroundModel model = BackgroundModel::from_median(frames);
+    int wrong_median = 0, wrong_noise = 0;
+    for (int y = 0; y < 19; ++y)
+      for (int x = 0; x < 29; ++x) {
+        int spread = 0;
+        for (int c = 0; c < 3; ++c) {
+          std::vector<int> v, d;
+          for (const auto& f : frames) v.push_back(f.at<cv::Vec3b>(y, x)[c]);
+          std::sort(v.begin(), v.end());
+          const int median = v[static_cast<size_t>(count / 2)];
+          for (const int x_i : v) d.push_back(std::abs(x_i - median));
+          std::sort(d.begin(), d.end());
+          spread = std::max(spread, d[static_cast<size_t>(count / 2)]);
+          wrong_median += model.colour().at<cv::Vec3f>(y, x)[c] != static_cast<float>(median);
+        }
+        const float expected = std::min(12.0f, std::max(2.5f, 1.4826f * static_cast<float>(spread)));
+        wrong_noise += std::abs(model.noise().at<float>(y, x) - expected) > 1e-4f;
+      }
+    EXPECT_EQ(wrong_median, 0) << count << " frames";
+    EXPECT_EQ(wrong_noise, 0) << count << " frames";
+  }
+}
+
 TEST(Silhouette, AFrameShrunkElsewhereGivesTheSameMask) {
   const WalkClip clip = walking_clip({960, 540}, 6);
   const BackgroundModel plate = BackgroundModel::from_plate({clip.plate});

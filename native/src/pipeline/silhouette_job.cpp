@@ -144,8 +144,8 @@ class FrameProducer {
 };
 
 // Frames the mask pass may decode ahead while the background is still being
-// sampled on the other core: about 192 MB of them (31 at 1080p), never fewer
-// than 4.
+// sampled on the other core: about 192 MB of them (at 1080p 55 kept as
+// decoded, 31 as BGR), never fewer than 4.
 size_t lookahead_depth(double frame_bytes) {
   return static_cast<size_t>(std::clamp(192.0 * 1024 * 1024 / std::max(1.0, frame_bytes), 4.0, 64.0));
 }
@@ -558,10 +558,12 @@ cv::Mat body_hull(const cv::Mat& mask) {
 // background test that is itself only just sure, an unsure one (p near 0.5)
 // leaves the decision to the test; and what the subtraction is very sure of
 // (twice its threshold, inside its cleaned person) stays person. On the
-// synthetic renders (2 clips x 4 cameras, frames 0:20) this fusion scores
-// mean IoU 0.973 where a hard switch (segmenter decides outside 0.2-0.8, the
-// test inside) scored 0.969; weights 0.3-0.7 give the same within 0.0003. A median or
-// completed background may still hold a ghost of the person - the subtraction
+// synthetic renders (bench/silhouettes: 2 clips x 4 cameras, frames 0:20)
+// this fusion scores mean IoU 0.973 where a hard switch (the segmenter decides
+// outside 0.2-0.8, the test inside) scored 0.969; weights 0.3-0.7 give the
+// same within 0.0003.
+//
+// A median or completed background may still hold a ghost of the person - the subtraction
 // then finds only part of them, and its colour test is wrong around them -
 // so there the segmenter alone decides (p >= 0.5) over its whole square.
 //

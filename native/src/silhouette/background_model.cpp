@@ -23,43 +23,44 @@ void check_samples(const std::vector<cv::Mat>& frames, const char* what) {
   }
 }
 
-// Median and median absolute deviation per pixel and channel.
-void median_and_mad(const std::vector<cv::Mat>& frames, cv::Mat& median, cv::Mat& mad) {
-  const int rows = frames[0].rows, cols = frames[0].cols, n = static_cast<int>(frames.size());
-  median.create(rows, cols, CV_32FC3);
-  mad.create(rows, cols, CV_32F);
-  cv::parallel_for_(cv::Range(0, rows), [&](const cv::Range& range) {
-    std::vector<float> values(static_cast<size_t>(n)), deviations(static_cast<size_t>(n));
-    for (int y = range.start; y < range.end; ++y) {
-      auto* med_row = median.ptr<cv::Vec3f>(y);
-      auto* mad_row = mad.ptr<float>(y);
-      for (int x = 0; x < cols; ++x) {
-        float spread = 0.f;
-        for (int c = 0; c < 3; ++c) {
-          for (int i = 0; i < n; ++i) values[i] = frames[i].ptr<cv::Vec3b>(y)[x][c];
-          auto mid = values.begin() + n / 2;
-          std::nth_element(values.begin(), mid, values.end());
-          const float m = *mid;
-          med_row[x][c] = m;
-          for (int i = 0; i < n; ++i) deviations[i] = std::abs(frames[i].ptr<cv::Vec3b>(y)[x][c] - m);
-          auto dmid = deviations.begin() + n / 2;
-          std::nth_element(deviations.begin(), dmid, deviations.end());
-          spread = std::max(spread, *dmid);
-        }
-        // 1.4826 turns a MAD into a Gaussian standard deviation.
-        mad_row[x] = std::max(kNoiseFloor, 1.4826f * spread);
-      }
-    }
-  });
+// Comparators of Batcher's odd-even merge sort for `n` values (built for the
+// next power of two; those that reach past n are left out, as if the missing
+// values were +infinity): 191 for 31 values, where a transposition network
+// needs 465.
+std::vector<std::pair<int, int>> sorting_network(int n) {
+  int size = 1;
+  while (size < n) size <<= 1;
+  std::vector<std::pair<int, int>> comparators;
+  for (int p = 1; p < size; p <<= 1)
+    for (int k = p; k >= 1; k >>= 1)
+      for (int j = k % p; j + k < size; j += 2 * k)
+        for (int i = 0; i < std::min(k, size - j - k); ++i)
+          if ((i + j) / (2 * p) == (i + j + k) / (2 * p) && i + j + k < n) comparators.emplace_back(i + j, i + j + k);
+  return comparators;
 }
 
-// Per-pixel, per-channel median of a few 8-bit frames. An odd-even
-// transposition network of whole-row min/max operations (vectorised by
-// OpenCV) sorts the samples of a strip of rows at a time, which at full
-// resolution is several times faster than a selection per pixel.
-cv::Mat median_colour(const std::vector<cv::Mat>& frames) {
+// Sorts the same-sized 8-bit images `values` element by element with whole-
+// image min/max operations (vectorised by OpenCV); `low`, `high` are scratch.
+void sort_elementwise(std::vector<cv::Mat>& values, const std::vector<std::pair<int, int>>& network, cv::Mat& low,
+                      cv::Mat& high) {
+  for (const auto& [i, j] : network) {
+    cv::min(values[static_cast<size_t>(i)], values[static_cast<size_t>(j)], low);
+    cv::max(values[static_cast<size_t>(i)], values[static_cast<size_t>(j)], high);
+    std::swap(values[static_cast<size_t>(i)], low);
+    std::swap(values[static_cast<size_t>(j)], high);
+  }
+}
+
+// Per-pixel, per-channel median of 8-bit frames (the upper median for an even
+// count) and, if `mad` is given, the median absolute deviation from it (per
+// pixel, the largest of the three channels'), a strip of rows at a time: the
+// sorting network over whole strips is several times faster than a selection
+// per pixel, and gives exactly its result.
+cv::Mat median_colour(const std::vector<cv::Mat>& frames, cv::Mat* mad = nullptr) {
   const int rows = frames[0].rows, n = static_cast<int>(frames.size());
+  const std::vector<std::pair<int, int>> network = sorting_network(n);
   cv::Mat median(frames[0].size(), CV_8UC3);
+  if (mad) mad->create(frames[0].size(), CV_8U);
   constexpr int kStrip = 8;
   cv::parallel_for_(cv::Range(0, (rows + kStrip - 1) / kStrip), [&](const cv::Range& strips) {
     std::vector<cv::Mat> sorted(static_cast<size_t>(n));
@@ -67,17 +68,31 @@ cv::Mat median_colour(const std::vector<cv::Mat>& frames) {
     for (int s = strips.start; s < strips.end; ++s) {
       const cv::Range strip(s * kStrip, std::min(rows, (s + 1) * kStrip));
       for (int i = 0; i < n; ++i) frames[static_cast<size_t>(i)].rowRange(strip).copyTo(sorted[static_cast<size_t>(i)]);
-      for (int round = 0; round < n; ++round)
-        for (int i = round % 2; i + 1 < n; i += 2) {
-          cv::min(sorted[static_cast<size_t>(i)], sorted[static_cast<size_t>(i) + 1], low);
-          cv::max(sorted[static_cast<size_t>(i)], sorted[static_cast<size_t>(i) + 1], high);
-          std::swap(sorted[static_cast<size_t>(i)], low);
-          std::swap(sorted[static_cast<size_t>(i) + 1], high);
-        }
-      sorted[static_cast<size_t>(n / 2)].copyTo(median.rowRange(strip));
+      sort_elementwise(sorted, network, low, high);
+      const cv::Mat middle = sorted[static_cast<size_t>(n / 2)].clone();
+      middle.copyTo(median.rowRange(strip));
+      if (!mad) continue;
+      for (int i = 0; i < n; ++i) {
+        cv::absdiff(frames[static_cast<size_t>(i)].rowRange(strip), middle, sorted[static_cast<size_t>(i)]);
+      }
+      sort_elementwise(sorted, network, low, high);
+      const cv::Mat deviation = sorted[static_cast<size_t>(n / 2)].reshape(1, middle.rows * middle.cols);
+      cv::Mat widest;
+      cv::reduce(deviation, widest, 1, cv::REDUCE_MAX);
+      widest.reshape(1, middle.rows).copyTo(mad->rowRange(strip));
     }
   });
   return median;
+}
+
+// Median (CV_32FC3) and median absolute deviation as a noise level in grey
+// levels (CV_32F; the largest channel's, never below the floor).
+void median_and_mad(const std::vector<cv::Mat>& frames, cv::Mat& median, cv::Mat& noise) {
+  cv::Mat mad;
+  median_colour(frames, &mad).convertTo(median, CV_32FC3);
+  // 1.4826 turns a MAD into a Gaussian standard deviation.
+  mad.convertTo(noise, CV_32F, 1.4826);
+  cv::max(noise, kNoiseFloor, noise);
 }
 
 }  // namespace
