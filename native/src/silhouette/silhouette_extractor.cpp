@@ -122,6 +122,7 @@ void SilhouetteExtractor::outline(const FullResolutionRegion& region, const cv::
   cv::Mat full = cv::Mat::zeros(frame_size, CV_8U);
   const double sx = static_cast<double>(frame_size.width) / work_size_.width;
   const double sy = static_cast<double>(frame_size.height) / work_size_.height;
+  double area = 0;
   if (result.found) {
     const cv::Rect small_roi = (cv::boundingRect(small_mask) + cv::Size(4, 4) - cv::Point(2, 2)) &
                                cv::Rect(0, 0, work_size_.width, work_size_.height);
@@ -139,9 +140,10 @@ void SilhouetteExtractor::outline(const FullResolutionRegion& region, const cv::
                          full_roi);
       cv::morphologyEx(full_roi, full_roi, cv::MORPH_OPEN, disc(1));
     }
+    area = cv::countNonZero(full_roi);
   }
   result.mask = full;
-  result.area_fraction = static_cast<double>(cv::countNonZero(full)) / static_cast<double>(full.total());
+  result.area_fraction = area / static_cast<double>(full.total());
 }
 
 void SilhouetteExtractor::outline(const FullResolutionRegion& region, LocatedPerson& located) const {
