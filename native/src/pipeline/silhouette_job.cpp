@@ -33,6 +33,13 @@ namespace kagemusha {
 namespace {
 
 
+// Frames the mask pass may decode ahead while the background is still being
+// sampled on the other core: about 192 MB of them (at 1080p 55 kept as
+// decoded, 31 as BGR), never fewer than 4.
+size_t lookahead_depth(double frame_bytes) {
+  return static_cast<size_t>(std::clamp(192.0 * 1024 * 1024 / std::max(1.0, frame_bytes), 4.0, 64.0));
+}
+
 // Decodes frames on its own thread into a short queue, so decoding and mask
 // extraction overlap on two cores. `prepare`, if given, also runs on that
 // thread for every frame (e.g. shrinking it to the working size), which
@@ -45,10 +52,14 @@ class FrameProducer {
     video_->seek(range_.begin);
     thread_ = std::thread([this] { run(); });
   }
-  // Frames kept as decoded (see DecodedFrameReader), with their working-size
-  // BGR image made on this thread; next() then hands out no full frame.
-  FrameProducer(std::unique_ptr<DecodedFrameReader> reader, FrameRange range, cv::Size work, size_t depth)
-      : reader_(std::move(reader)), work_(work), range_(range), depth_(std::max<size_t>(1, depth)) {
+  // The fast path's frames: kept as decoded (YUV 4:2:0, half the bytes of
+  // BGR; see DecodedFrameReader) with their working-size image made on this
+  // thread, and next() handing out no full frame; or, for a file the direct
+  // reader cannot serve (rotated video; KAGEMUSHA_NO_FAST_SAMPLER=1),
+  // VideoSource's BGR frames. The file is opened on the producer's thread,
+  // so the caller goes on at once. About 192 MB of frames are kept ahead.
+  FrameProducer(fs::path path, FrameRange range, cv::Size frame_size, cv::Size work)
+      : path_(std::move(path)), frame_size_(frame_size), work_(work), range_(range) {
     thread_ = std::thread([this] { run(); });
   }
   ~FrameProducer() {
@@ -100,8 +111,25 @@ class FrameProducer {
     if (prepare_) item.prepared = prepare_(item.frame);
     return true;
   }
+  // The fast path's reader, chosen on this thread (see the constructor).
+  void open_fast_path() {
+    const double working_bytes = 3.0 * work_.area();
+    if (!std::getenv("KAGEMUSHA_NO_FAST_SAMPLER")) reader_ = DecodedFrameReader::open(path_, range_);
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (reader_) {
+      depth_ = lookahead_depth(1.5 * frame_size_.area() + working_bytes);
+      return;
+    }
+    own_video_.emplace(path_);
+    own_video_->seek(range_.begin);
+    video_ = &*own_video_;
+    const cv::Size work = work_;
+    prepare_ = [work](const cv::Mat& f) { return to_working_size(f, work); };
+    depth_ = lookahead_depth(3.0 * frame_size_.area() + working_bytes);
+  }
   void run() {
     try {
+      if (!path_.empty()) open_fast_path();
       for (int i = range_.begin; i < range_.end; ++i) {
         Item item;
         {
@@ -127,13 +155,16 @@ class FrameProducer {
     changed_.notify_all();
   }
 
+  fs::path path_;  // the fast path's file (see open_fast_path)
+  cv::Size frame_size_;
+  std::optional<VideoSource> own_video_;
   VideoSource* video_ = nullptr;
   std::unique_ptr<DecodedFrameReader> reader_;
   BgrConverter converter_;  // the decoding thread's
   cv::Size work_;
   FrameRange range_;
   Prepare prepare_;
-  size_t depth_;
+  size_t depth_ = 4;
   std::thread thread_;
   std::mutex mutex_;
   std::condition_variable changed_;
@@ -142,30 +173,6 @@ class FrameProducer {
   bool done_ = false, stop_ = false;
   std::exception_ptr error_;
 };
-
-// Frames the mask pass may decode ahead while the background is still being
-// sampled on the other core: about 192 MB of them (at 1080p 55 kept as
-// decoded, 31 as BGR), never fewer than 4.
-size_t lookahead_depth(double frame_bytes) {
-  return static_cast<size_t>(std::clamp(192.0 * 1024 * 1024 / std::max(1.0, frame_bytes), 4.0, 64.0));
-}
-
-// The fast path's frames: kept as decoded (YUV 4:2:0, half the bytes of BGR)
-// with their working-size image, full-resolution pixels converted only where
-// the extractor asks; or, for a file the direct reader cannot serve (rotated
-// video; KAGEMUSHA_NO_FAST_SAMPLER=1), VideoSource's BGR frames.
-std::unique_ptr<FrameProducer> fast_path_producer(const fs::path& path, FrameRange range, cv::Size frame_size,
-                                                  cv::Size work, std::optional<VideoSource>& own_video) {
-  const double working_bytes = 3.0 * work.area();
-  if (!std::getenv("KAGEMUSHA_NO_FAST_SAMPLER")) {
-    if (auto reader = DecodedFrameReader::open(path, range))
-      return std::make_unique<FrameProducer>(std::move(reader), range, work,
-                                             lookahead_depth(1.5 * frame_size.area() + working_bytes));
-  }
-  own_video.emplace(path);
-  return std::make_unique<FrameProducer>(*own_video, range, [work](const cv::Mat& f) { return to_working_size(f, work); },
-                                         lookahead_depth(3.0 * frame_size.area() + working_bytes));
-}
 
 // Makes and writes mask PNGs on its own thread, so the extraction thread goes
 // on with the next frame: a job may be just the mask to encode, or the whole
@@ -788,10 +795,9 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
   // size, into a bounded buffer; the fast path takes them over.
   const cv::Size work = working_size(frame_size, o.params.work_long_side);
   const FrameProducer::Prepare shrink_frame = [work](const cv::Mat& f) { return to_working_size(f, work); };
-  std::optional<VideoSource> fast_path_video;
   std::unique_ptr<FrameProducer> ahead;
   if (o.mattes.empty() && o.clean_plate.empty() && (o.mode == "fast" || o.mode == "auto"))
-    ahead = fast_path_producer(o.video, range, frame_size, work, fast_path_video);
+    ahead = std::make_unique<FrameProducer>(o.video, range, frame_size, work);
 
   // Background, or the user's mattes.
   std::optional<BackgroundModel> background;
@@ -914,7 +920,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
       extractor.emplace(*background, params);
     std::unique_ptr<FrameProducer> producer = std::move(ahead);
     const bool fast_path = matte_files.empty() && rep.mode_used == "fast" && !outline_every_frame;
-    if (!producer && fast_path) producer = fast_path_producer(o.video, range, frame_size, work, fast_path_video);
+    if (!producer && fast_path) producer = std::make_unique<FrameProducer>(o.video, range, frame_size, work);
     if (!producer) producer = std::make_unique<FrameProducer>(video, range, extractor ? shrink_frame : nullptr);
     // One frame's bookkeeping, once its mask is made.
     auto record = [&](int i, const SilhouetteResult& r) {
