@@ -109,6 +109,30 @@ TEST(Silhouette, MedianBackgroundFindsAWalkingPersonAndIgnoresTheShadow) {
   EXPECT_GT(worst, 0.93);
 }
 
+// The camera re-adjusting its white balance for two frames (every pixel's
+// blue drops by a third, so no shadow test explains it): those frames are
+// refused as a sudden change, not taken as a person the size of the frame,
+// and the person is followed again right after them.
+TEST(Silhouette, ASuddenChangeOfTheWholeSceneIsNoPerson) {
+  const WalkClip clip = walking_clip({640, 360}, 25);
+  SilhouetteExtractor extractor(BackgroundModel::from_median(clip.frames), SilhouetteParams{});
+  for (size_t i = 0; i < clip.frames.size(); ++i) {
+    cv::Mat frame = clip.frames[i];
+    const bool changed = i == 10 || i == 11;
+    if (changed) cv::multiply(clip.frames[i], cv::Scalar(0.66, 1.0, 1.0), frame);
+    const SilhouetteResult r = extractor.process(frame);
+    if (changed) {
+      EXPECT_TRUE(r.sudden_change) << "frame " << i;
+      EXPECT_FALSE(r.found) << "frame " << i;
+      EXPECT_EQ(cv::countNonZero(r.mask), 0) << "frame " << i;
+    } else {
+      EXPECT_FALSE(r.sudden_change) << "frame " << i;
+      ASSERT_TRUE(r.found) << "frame " << i;
+      EXPECT_GT(iou(r.mask, clip.masks[i]), 0.9) << "frame " << i;
+    }
+  }
+}
+
 TEST(Background, MedianOfFewFullSizeFramesIsThePerPixelMedian) {
   // 7 noisy frames of odd size (the min/max network works on strips of rows).
   std::mt19937 rng(3);

@@ -661,6 +661,7 @@ FrameQuality quality_of(const SilhouetteResult& r) {
   q.mask_area = r.area_fraction;
   q.mask_confidence = r.confidence;
   if (!r.found) q.flags.push_back("no_person");
+  if (r.sudden_change) q.flags.push_back("sudden_change");
   if (r.second_person) q.flags.push_back("second_person");
   return q;
 }

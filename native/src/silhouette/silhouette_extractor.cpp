@@ -100,6 +100,21 @@ cv::Mat SilhouetteExtractor::select_and_fill(const cv::Mat& binary, SilhouetteRe
   return person.mask;
 }
 
+bool SilhouetteExtractor::is_sudden_change(const cv::Mat& small_mask) const {
+  // A person grows a little from frame to frame; a region many times last
+  // frame's person and a good part of the whole frame is the scene changing
+  // (on the shared two-person clip: bursts of one or two frames, 10-20 times
+  // the person). After a few such frames in a row the change is taken as
+  // real (the scene has changed for good, or someone came very close), so a
+  // refusal never lasts longer than that.
+  constexpr double kGrowth = 4.0, kFrameShare = 0.08;
+  constexpr int kPatience = 5;
+  if (previous_small_.empty() || sudden_changes_ >= kPatience) return false;
+  const double before = cv::countNonZero(previous_small_);
+  const double now = cv::countNonZero(small_mask);
+  return before > 0 && now > kGrowth * before && now > kFrameShare * static_cast<double>(small_mask.total());
+}
+
 void SilhouetteExtractor::keep_track(const cv::Mat& small_mask, const cv::Mat& small_score, SilhouetteResult& result) {
   previous_small_ = small_mask.clone();
   if (result.found) {
@@ -220,6 +235,17 @@ SilhouetteExtractor::LocatedPerson SilhouetteExtractor::locate(const cv::Mat& wo
 
   LocatedPerson located;
   located.small_mask = select_and_fill(binary, located.result);
+  if (is_sudden_change(located.small_mask)) {
+    // Not a person but the whole scene changing: no mask for this frame, no
+    // adaptation to it, and the track waits for the frame after it.
+    ++sudden_changes_;
+    located.small_mask = cv::Mat::zeros(work_size_, CV_8U);
+    located.result.found = false;
+    located.result.second_person = false;
+    located.result.sudden_change = true;
+    return located;
+  }
+  sudden_changes_ = 0;
   if (params_.adapt_rate > 0) {
     const cv::Mat near_person = within_square(located.small_mask, std::max(3, work_size_.height / 40));
     background_small_.adapt(small, near_person | (score > params_.keep_threshold), params_.adapt_rate);

@@ -39,6 +39,10 @@ struct SilhouetteResult {
   double confidence = 0;      // fraction of mask pixels with direct evidence (not filled in)
   bool found = false;
   bool second_person = false;
+  // Most of the frame changed at once (the camera re-adjusting its exposure,
+  // sunlight flickering through leaves): the frame is left without a person
+  // and the track carries on from the frame before it.
+  bool sudden_change = false;
 };
 
 // Working size for a frame: the longer side becomes `long_side` (never upscaled).
@@ -86,10 +90,15 @@ class SilhouetteExtractor {
   SilhouetteResult process_propagated(const cv::Mat& frame, const cv::Mat& prior);
 
   const BackgroundModel& working_background() const { return background_small_; }
-  void reset_track() { previous_small_.release(); previous_box_.reset(); }
+  void reset_track() {
+    previous_small_.release();
+    previous_box_.reset();
+    sudden_changes_ = 0;
+  }
 
  private:
   cv::Mat select_and_fill(const cv::Mat& binary, SilhouetteResult& result);
+  bool is_sudden_change(const cv::Mat& small_mask) const;
   void keep_track(const cv::Mat& small_mask, const cv::Mat& small_score, SilhouetteResult& result);
   void outline(const FullResolutionRegion& region, const cv::Mat& small_mask, bool refine,
                SilhouetteResult& result) const;
@@ -100,6 +109,7 @@ class SilhouetteExtractor {
   cv::Size work_size_;
   cv::Mat previous_small_;           // previous person mask at working resolution
   std::optional<cv::Rect> previous_box_;
+  int sudden_changes_ = 0;           // frames in a row refused as a sudden change
   cv::Mat fg_model_, bg_model_;      // GrabCut colour models carried between frames
 };
 
