@@ -93,6 +93,40 @@ def test_tracking_without_recovery_or_silhouette_still_runs(native, captured, tm
     assert report["frames"] == 60 and report["reinitialised_frames"] == []
 
 
+def _with_blank_frames(take, target, indices, flag):
+    """A copy of `take` whose frames `indices` have empty masks, flagged like the silhouette
+    stage flags them (`sudden_change`, or `no_person` alone)."""
+    import cv2
+    shutil.copytree(take, target)
+    manifest_path = os.path.join(target, "take.json")
+    manifest = json.load(open(manifest_path))
+    for f in manifest["frames"]:
+        if f["index"] in indices:
+            mask = cv2.imread(os.path.join(target, f["mask"]), cv2.IMREAD_GRAYSCALE)
+            cv2.imwrite(os.path.join(target, f["mask"]), np.zeros_like(mask))
+            f["quality"]["person_found"] = False
+            f["quality"]["mask_area"] = 0.0
+            f["quality"]["flags"] = sorted(set(f["quality"]["flags"]) | {"no_person", flag})
+    json.dump(manifest, open(manifest_path, "w"), indent=1)
+    return target
+
+
+def test_tracking_carries_the_pose_over_sudden_changes(native, captured, tmp_path):
+    """Frames the silhouette stage refused as a sudden change of the whole scene are carried
+    over; the same frames simply without a person end the track (no recovery here)."""
+    take, _ = captured
+    anchor = native.track_take(take, output=str(tmp_path / "plain"), recovery=False)["anchor_frame"]
+    blank = [anchor + 10, anchor + 11] if anchor + 12 < 60 else [anchor - 11, anchor - 10]
+    flagged = _with_blank_frames(take, str(tmp_path / "sudden"), blank, "sudden_change")
+    report = native.track_take(flagged, output=str(tmp_path / "sudden_tracked"), recovery=False)
+    assert report["lost_frames"] == [], report["lost_frames"]
+    tracked = {f["index"]: f for f in native.read_take(str(tmp_path / "sudden_tracked"))["frames"]}
+    assert all(tracked[i]["pose"] is not None for i in blank)
+    unflagged = _with_blank_frames(take, str(tmp_path / "gone"), blank, "no_person")
+    report = native.track_take(unflagged, output=str(tmp_path / "gone_tracked"), recovery=False)
+    assert set(blank) <= set(report["lost_frames"]), report["lost_frames"]
+
+
 def test_capture_errors_are_clear_and_leave_nothing(native, tmp_path):
     out = tmp_path / "take"
     result = run("capture", str(tmp_path / "missing.mp4"), "-o", str(out), "-q")

@@ -99,6 +99,14 @@ class DirectionalPass {
 
   void step(size_t i, const TrackerFrame& frame) {
     FrameResult& r = results_[i];
+    if (started_ && !lost_ && has_flag(take_.frames[i].quality, "sudden_change")) {
+      // The silhouette stage refused this frame (the whole scene changed at
+      // once, e.g. the exposure): the person has not gone, so the pose is
+      // carried over it and the next frame is tracked from the one before.
+      r.pose = tracker_.pose();
+      r.segment = segment_;
+      return;
+    }
     if (!started_ || frame.mask.empty() || cv::countNonZero(frame.mask) == 0) {
       // No person here: nothing to follow; the track must restart after it.
       r.lost = started_;
