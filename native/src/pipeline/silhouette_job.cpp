@@ -111,11 +111,11 @@ class FrameProducer {
     if (prepare_) item.prepared = prepare_(item.frame);
     return true;
   }
-  // The fast path's reader, chosen on this thread (see the constructor).
+  // The fast path's reader, chosen on this thread (see the constructor);
+  // what it sets is used on this thread only.
   void open_fast_path() {
     const double working_bytes = 3.0 * work_.area();
     if (!std::getenv("KAGEMUSHA_NO_FAST_SAMPLER")) reader_ = DecodedFrameReader::open(path_, range_);
-    std::lock_guard<std::mutex> lock(mutex_);
     if (reader_) {
       depth_ = lookahead_depth(1.5 * frame_size_.area() + working_bytes);
       return;
