@@ -31,24 +31,24 @@ struct FacingBody {
     pose_body_mesh(shape, mesh, pose, positions, normals);
     labels = render_model(shape, forward_kinematics(shape, pose), camera, false);
   }
+  // `image` taken as a frame of this scene: the body where the model shows it.
+  void show(TextureAccumulator& atlas, const cv::Mat& image) const {
+    atlas.add_frame(positions, normals, image, labels.mask(), camera);
+  }
 };
 
 TEST(Texture, SeenTexelsTakeTheirPartsColourAndTheFillCoversTheCharts) {
   const FacingBody body(640, 480);
-  const BodyMesh& mesh = body.mesh;
-  const CameraModel& camera = body.camera;
-  const auto& positions = body.positions;
-  const auto& normals = body.normals;
-  const ModelImage& labels = body.labels;
   // Paint each pixel with the colour of the part the model shows there.
-  cv::Mat image(camera.height, camera.width, CV_8UC3, cv::Scalar(0, 0, 0));
+  cv::Mat image(body.camera.height, body.camera.width, CV_8UC3, cv::Scalar(0, 0, 0));
   for (int y = 0; y < image.rows; ++y)
     for (int x = 0; x < image.cols; ++x)
-      if (labels.labels.at<uint8_t>(y, x) != kNoPart) image.at<cv::Vec3b>(y, x) = part_colour(labels.labels.at<uint8_t>(y, x));
+      if (body.labels.labels.at<uint8_t>(y, x) != kNoPart)
+        image.at<cv::Vec3b>(y, x) = part_colour(body.labels.labels.at<uint8_t>(y, x));
   TextureSettings settings;
   settings.size = 512;
-  TextureAccumulator atlas(mesh, settings);
-  atlas.add_frame(positions, normals, image, labels.mask(), camera);
+  TextureAccumulator atlas(body.mesh, settings);
+  body.show(atlas, image);
   const cv::Mat colour = atlas.colour(), confidence = atlas.confidence(), charts = atlas.chart_mask();
 
   // Texels of the torso's and the thighs' charts seen from the front have their part's colour.
@@ -88,23 +88,18 @@ TEST(Texture, SeenTexelsTakeTheirPartsColourAndTheFillCoversTheCharts) {
 
 TEST(Texture, TheRobustPassKeepsAFewWrongFramesFromSmearingTheColour) {
   const FacingBody body(320, 240);
-  const BodyMesh& mesh = body.mesh;
-  const CameraModel& camera = body.camera;
-  const auto& positions = body.positions;
-  const auto& normals = body.normals;
-  const ModelImage& labels = body.labels;
   // Eight frames show the person grey; two (a tracking slip onto the background) bright red.
-  const cv::Mat right(camera.height, camera.width, CV_8UC3, cv::Scalar(128, 128, 128));
-  const cv::Mat wrong(camera.height, camera.width, CV_8UC3, cv::Scalar(30, 30, 230));
+  const cv::Mat right(body.camera.height, body.camera.width, CV_8UC3, cv::Scalar(128, 128, 128));
+  const cv::Mat wrong(body.camera.height, body.camera.width, CV_8UC3, cv::Scalar(30, 30, 230));
   TextureSettings settings;
   settings.size = 256;
   settings.sharpness_floor = 0;
-  TextureAccumulator plain(mesh, settings);
-  for (int i = 0; i < 10; ++i) plain.add_frame(positions, normals, i < 8 ? right : wrong, labels.mask(), camera);
+  TextureAccumulator plain(body.mesh, settings);
+  for (int i = 0; i < 10; ++i) body.show(plain, i < 8 ? right : wrong);
   settings.robust_scale = 0.08;
-  TextureAccumulator robust(mesh, settings);
+  TextureAccumulator robust(body.mesh, settings);
   robust.set_reference(plain.colour());
-  for (int i = 0; i < 10; ++i) robust.add_frame(positions, normals, i < 8 ? right : wrong, labels.mask(), camera);
+  for (int i = 0; i < 10; ++i) body.show(robust, i < 8 ? right : wrong);
   auto mean_error = [&](const TextureAccumulator& a) {
     const cv::Mat c = a.colour(), w = a.confidence();
     double sum = 0;

@@ -136,7 +136,7 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
     if ((scales.size() >= 3 || fallback.size() >= 5) && s * start_shape.height > 1.2 && s * start_shape.height < 2.2) {
       scale = s;
     } else {
-      rep.height_source = o.height > 0 ? "given" : "default";
+      rep.height_source = "default";
       take.warnings.push_back("initial pose: could not estimate the person's height from the floor; using 1.70 m");
     }
   }

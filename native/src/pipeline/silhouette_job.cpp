@@ -88,8 +88,9 @@ class FrameProducer {
   }
   // Hands a frame the caller is done with back for the next decode to fill:
   // a fresh 1080p buffer per frame costs page faults and zeroing in the
-  // kernel, about a tenth of the fast mode's time. Taken only when nothing
-  // else still refers to its pixels.
+  // kernel (about a tenth of the fast mode's time, when it still read BGR
+  // frames; the full-frame loop of the other modes uses it now). Taken only
+  // when nothing else still refers to its pixels.
   void recycle(cv::Mat&& frame) {
     if (!frame.u || frame.u->refcount != 1 || !frame.isContinuous()) return;
     std::lock_guard<std::mutex> lock(mutex_);
@@ -938,74 +939,75 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
       const std::vector<SilhouetteResult> results =
           pipelined_mask_pass(*extractor, *producer, range, staging, sheet_picks, sheet, progress);
       for (size_t i = 0; i < results.size(); ++i) record(static_cast<int>(i), results[i]);
-    }
-    MaskWriter writer;
-    cv::Rect last_outline;  // mode quality: the previous frame's outline
-    cv::Mat frame, working_frame;
-    for (int i = 0; !fast_path && producer->next(frame, &working_frame); ++i) {
-      SilhouetteResult r;
-      if (!matte_files.empty()) {
-        r.mask = read_matte(matte_files[static_cast<size_t>(i)], frame_size);
-        r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
-        r.found = r.area_fraction > 0;
-        r.confidence = 1.0;
-      } else {
-        auto tp = Clock::now();
-        r = extractor->process(frame, working_frame);
-        process_s += seconds_since(tp);
-        bool grown = false;
-        if (const auto key = segmented.find(i); key != segmented.end() && r.found) {
-          // On a key frame the segmenter's own answer is known too: its pieces
-          // that overlap the subtraction result recover body parts the
-          // completed background still holds; pieces elsewhere (a bystander,
-          // a table) stay out.
-          r.mask |= pieces_touching(key->second, r.mask);
-          fill_holes(r.mask);
-          grown = true;
-        }
-        if (!never_seen_background.empty() && r.found) {
-          // Pixels no key frame ever showed as background were covered the
-          // whole time: by the person's trunk, or by a prop the segmenter also
-          // calls salient. Only what lies inside the outline of the body found
-          // in this frame (its convex hull) is taken as the person.
-          r.mask |= never_seen_background & body_hull(r.mask);
-          fill_holes(r.mask);
-          grown = true;
-        }
-        if (!pass_one_masks.empty()) {
-          // Where no sample ever showed the background, trust the first pass.
-          cv::Mat fill = pass_one_masks[static_cast<size_t>(i)] & pass_one_only;
-          if (cv::countNonZero(fill) > 0) {
-            cv::Mat up;
-            cv::resize(fill, up, frame_size, 0, 0, cv::INTER_LINEAR);
-            r.mask |= up >= 128;
+    } else {
+      MaskWriter writer;
+      cv::Rect last_outline;  // mode quality: the previous frame's outline
+      cv::Mat frame, working_frame;
+      for (int i = 0; producer->next(frame, &working_frame); ++i) {
+        SilhouetteResult r;
+        if (!matte_files.empty()) {
+          r.mask = read_matte(matte_files[static_cast<size_t>(i)], frame_size);
+          r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
+          r.found = r.area_fraction > 0;
+          r.confidence = 1.0;
+        } else {
+          auto tp = Clock::now();
+          r = extractor->process(frame, working_frame);
+          process_s += seconds_since(tp);
+          bool grown = false;
+          if (const auto key = segmented.find(i); key != segmented.end() && r.found) {
+            // On a key frame the segmenter's own answer is known too: its pieces
+            // that overlap the subtraction result recover body parts the
+            // completed background still holds; pieces elsewhere (a bystander,
+            // a table) stay out.
+            r.mask |= pieces_touching(key->second, r.mask);
             fill_holes(r.mask);
-            r.found = true;
             grown = true;
           }
+          if (!never_seen_background.empty() && r.found) {
+            // Pixels no key frame ever showed as background were covered the
+            // whole time: by the person's trunk, or by a prop the segmenter also
+            // calls salient. Only what lies inside the outline of the body found
+            // in this frame (its convex hull) is taken as the person.
+            r.mask |= never_seen_background & body_hull(r.mask);
+            fill_holes(r.mask);
+            grown = true;
+          }
+          if (!pass_one_masks.empty()) {
+            // Where no sample ever showed the background, trust the first pass.
+            cv::Mat fill = pass_one_masks[static_cast<size_t>(i)] & pass_one_only;
+            if (cv::countNonZero(fill) > 0) {
+              cv::Mat up;
+              cv::resize(fill, up, frame_size, 0, 0, cv::INTER_LINEAR);
+              r.mask |= up >= 128;
+              fill_holes(r.mask);
+              r.found = true;
+              grown = true;
+            }
+          }
+          if (grown) r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
+          if (outline_every_frame)
+            outline_with_segmenter(loaded_segmenter(), frame, *background, !o.clean_plate.empty(),
+                                   o.params.foreground, last_outline, r);
         }
-        if (grown) r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
-        if (outline_every_frame)
-          outline_with_segmenter(loaded_segmenter(), frame, *background, !o.clean_plate.empty(),
-                                 o.params.foreground, last_outline, r);
+        const int index = range.begin + i;
+        auto tw = Clock::now();
+        writer.write(staging / mask_relative_path(index), r.mask);
+        write_s += seconds_since(tw);
+        record(i, r);
+        if (next_sheet < sheet_picks.size() && sheet_picks[next_sheet] == i) {
+          sheet.push_back(sheet_tile(frame, r.mask, "frame " + std::to_string(index)));
+          ++next_sheet;
+        }
+        const double base = (rep.mode_used == "propagate" || rep.mode_used == "segment") ? 0.5 : 0.05;
+        const std::string what = outline_every_frame ? "masks (segmenter on every frame, seconds each): frame "
+                                                     : "masks: frame ";
+        report_progress(progress, base + (0.97 - base) * (i + 1) / range.size(),
+               what + std::to_string(i + 1) + "/" + std::to_string(range.size()));
+        producer->recycle(std::move(frame));
       }
-      const int index = range.begin + i;
-      auto tw = Clock::now();
-      writer.write(staging / mask_relative_path(index), r.mask);
-      write_s += seconds_since(tw);
-      record(i, r);
-      if (next_sheet < sheet_picks.size() && sheet_picks[next_sheet] == i) {
-        sheet.push_back(sheet_tile(frame, r.mask, "frame " + std::to_string(index)));
-        ++next_sheet;
-      }
-      const double base = (rep.mode_used == "propagate" || rep.mode_used == "segment") ? 0.5 : 0.05;
-      const std::string what = outline_every_frame ? "masks (segmenter on every frame, seconds each): frame "
-                                                   : "masks: frame ";
-      report_progress(progress, base + (0.97 - base) * (i + 1) / range.size(),
-             what + std::to_string(i + 1) + "/" + std::to_string(range.size()));
-      producer->recycle(std::move(frame));
+      writer.finish();
     }
-    writer.finish();
     if (std::getenv("KAGEMUSHA_TIMING")) fprintf(stderr, "process %.3f write %.3f loop-end %.3f\n", process_s, write_s, seconds_since(start));
     if (static_cast<int>(take.frames.size()) != range.size())
       throw VideoError("'" + o.video.string() + "' ended after " + std::to_string(take.frames.size()) +

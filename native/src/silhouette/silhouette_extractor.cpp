@@ -210,11 +210,15 @@ SilhouetteResult SilhouetteExtractor::process(const cv::Mat& frame, const cv::Ma
   return process(frame.size(), region_of(frame), working_frame.empty() ? shrink(frame) : working_frame);
 }
 
-SilhouetteResult SilhouetteExtractor::process(cv::Size frame_size, const FullResolutionRegion& region,
-                                              const cv::Mat& working_frame) {
+void SilhouetteExtractor::require_frame_size(cv::Size frame_size) const {
   if (frame_size != background_full_.size())
     throw InputError("frame size " + std::to_string(frame_size.width) + "x" + std::to_string(frame_size.height) +
                      " differs from the background's; is the clean plate from this camera?");
+}
+
+SilhouetteResult SilhouetteExtractor::process(cv::Size frame_size, const FullResolutionRegion& region,
+                                              const cv::Mat& working_frame) {
+  require_frame_size(frame_size);
   LocatedPerson located = locate(working_frame);
   outline(region, located);
   return located.result;
@@ -255,9 +259,7 @@ SilhouetteExtractor::LocatedPerson SilhouetteExtractor::locate(const cv::Mat& wo
 }
 
 SilhouetteResult SilhouetteExtractor::process_propagated(const cv::Mat& frame, const cv::Mat& prior) {
-  if (frame.size() != background_full_.size())
-    throw InputError("frame size " + std::to_string(frame.cols) + "x" + std::to_string(frame.rows) +
-                     " differs from the background's");
+  require_frame_size(frame.size());
   const cv::Mat small = shrink(frame);
   const cv::Mat score = foreground_score(small, background_small_, params_.foreground);
   SilhouetteResult result;

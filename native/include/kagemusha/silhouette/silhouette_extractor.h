@@ -97,6 +97,7 @@ class SilhouetteExtractor {
   }
 
  private:
+  void require_frame_size(cv::Size frame_size) const;
   cv::Mat select_and_fill(const cv::Mat& binary, SilhouetteResult& result);
   bool is_sudden_change(const cv::Mat& small_mask) const;
   void keep_track(const cv::Mat& small_mask, const cv::Mat& small_score, SilhouetteResult& result);
