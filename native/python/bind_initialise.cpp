@@ -14,6 +14,7 @@
 #include "kagemusha/model/rasterizer.h"
 #include "kagemusha/pipeline/initial_pose_job.h"
 #include "kagemusha/take/pose_json.h"
+#include "kagemusha/take/take_io.h"
 
 namespace py = pybind11;
 namespace fs = std::filesystem;
@@ -54,6 +55,14 @@ py::dict initial_pose_dict(const InitialPose& r, const BodyShape& shape, const C
   d["matched_joints"] = joints_list(shape, matched_world);
   d["refined_joints"] = joints_list(shape, refined_world);
   d["joint_names"] = cmu_joint_names();
+  d["has_alternative"] = r.has_alternative;
+  d["facing_swapped"] = r.facing_swapped;
+  if (r.has_alternative) {
+    const BodyPose alternative_world = pose_camera_to_world(r.alternative, camera);
+    d["alternative_pose"] = json_to_python(pose_to_json(alternative_world));
+    d["alternative_joints"] = joints_list(shape, alternative_world);
+    d["iou_alternative"] = r.iou_alternative;
+  }
   py::dict parts;
   for (int i = 0; i < kPartCount; ++i) {
     const PartEstimate& p = r.parts[i];
@@ -254,4 +263,40 @@ void bind_initialise(py::module_& m) {
       py::arg("work_person_size") = InitialPoseSettings{}.work_person_size,
       "Initial pose of the person in one frame (silhouette match + per-part EKF). Poses and joints are in the "
       "camera's world frame.");
+  m.def(
+      "initialise_clip",
+      [](const std::vector<std::filesystem::path>& masks, const CameraModel& camera, const SilhouetteDatabase& db,
+         const std::vector<int>& frames, double height, double confident, bool refine_lengths, bool resolve_facing) {
+        if (!frames.empty() && frames.size() != masks.size()) throw py::value_error("one frame number per mask");
+        std::vector<int> numbers = frames;
+        if (numbers.empty())
+          for (size_t i = 0; i < masks.size(); ++i) numbers.push_back(static_cast<int>(i));
+        ClipInitialPoseOptions o;
+        o.height = height;
+        o.confident = confident;
+        o.refine_lengths = refine_lengths;
+        o.resolve_facing = resolve_facing;
+        ClipInitialPose r;
+        {
+          py::gil_scoped_release release;
+          r = initialise_clip(numbers, [&](size_t k) { return read_mask_png(masks[k]); }, camera, db, o);
+        }
+        py::dict d;
+        d["shape"] = json_to_python(shape_to_json(r.shape));
+        d["height_source"] = r.height_source;
+        d["length_scale"] = std::vector<double>(r.length_scale.begin(), r.length_scale.end());
+        d["length_frames"] = r.length_frames;
+        d["first_pass_confident"] = r.first_pass_confident;
+        d["facing_swaps"] = r.facing_swaps;
+        d["warnings"] = r.warnings;
+        py::list estimates;
+        for (const InitialPose& e : r.estimates) estimates.append(initial_pose_dict(e, r.shape, camera, db));
+        d["estimates"] = estimates;
+        return d;
+      },
+      py::arg("masks"), py::arg("camera"), py::arg("database"), py::arg("frames") = std::vector<int>{},
+      py::arg("height") = 0.0, py::arg("confident") = ClipInitialPoseOptions{}.confident,
+      py::arg("refine_lengths") = true, py::arg("resolve_facing") = true,
+      "Initial poses of a clip's masks (PNG files, time order): per-frame match + EKF, height from the floor, limb "
+      "lengths from the silhouettes, front/back by continuity. Poses and joints in the camera's world frame.");
 }

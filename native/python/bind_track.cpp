@@ -240,6 +240,30 @@ void bind_track(py::module_& m) {
       py::arg("shape"), py::arg("poses"), py::arg("masks"), py::arg("camera"),
       "Scale the parts' cross-sections so the model's silhouettes (world-frame poses) fit the masks.");
   m.def(
+      "refine_part_lengths",
+      [](const py::object& shape, const std::vector<py::object>& poses, const std::vector<ImageArray>& masks,
+         const CameraModel& camera) {
+        if (poses.size() != masks.size()) throw py::value_error("one mask per pose");
+        std::vector<ShapeSample> samples;
+        for (size_t i = 0; i < poses.size(); ++i)
+          samples.push_back({pose_world_to_camera(pose_from_json(python_to_json(poses[i]), "pose"), camera),
+                             python::array_to_mat(masks[i])});
+        const BodyShape base = python::shape_arg(shape);
+        LengthRefinement r;
+        {
+          py::gil_scoped_release release;
+          r = refine_part_lengths(base, samples, camera_frame_of(camera));
+        }
+        py::dict d;
+        d["shape"] = json_to_python(shape_to_json(r.shape));
+        d["iou_before"] = r.iou_before;
+        d["iou_after"] = r.iou_after;
+        d["length_scale"] = std::vector<double>(r.length_scale.begin(), r.length_scale.end());
+        return d;
+      },
+      py::arg("shape"), py::arg("poses"), py::arg("masks"), py::arg("camera"),
+      "Scale the limbs' bone lengths so the model's silhouettes (world-frame poses) fit the masks.");
+  m.def(
       "build_body_mesh",
       [](const py::object& shape, double cell) {
         const BodyShape s = python::shape_arg(shape);

@@ -20,6 +20,8 @@
 namespace kagemusha {
 namespace {
 
+constexpr double kPi = 3.14159265358979323846;
+
 // Plane through the camera centre and the image of a 3D segment.
 PlaneObservation observe(const Eigen::Vector3d& a, const Eigen::Vector3d& b, double sigma) {
   PlaneObservation o;
@@ -236,6 +238,63 @@ TEST(InitialPose, RecoversPosesOfModelRendersAndTheEkfHelps) {
   EXPECT_LE(med_refined, med_matched + 0.005);
   std::cout << "model renders: median joint error matched " << med_matched * 1000 << " mm, refined "
             << med_refined * 1000 << " mm\n";
+}
+
+// A pose of a body turned `yaw` about the vertical from facing the camera
+// (level camera: the world's up is the camera's -y).
+BodyPose facing_pose(double yaw) {
+  BodyPose p;
+  p.root_position = Eigen::Vector3d(0, 0.1, 4.0);
+  p.root_rotation = vector_from_rotation(Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitY()).toRotationMatrix() *
+                                         Eigen::AngleAxisd(kPi, Eigen::Vector3d::UnitX()).toRotationMatrix());
+  return p;
+}
+
+TEST(InitialPose, ResolveFacingTurnsIsolatedFlipsBackByContinuity) {
+  const CameraModel camera = CameraModel::default_guess(640, 480);
+  const Eigen::Vector3d up = world_up_in_camera(camera);
+  std::vector<InitialPose> clip(12);
+  std::vector<int> frames;
+  for (int k = 0; k < 12; ++k) {
+    InitialPose& e = clip[static_cast<size_t>(k)];
+    const double yaw = 0.05 * k;  // turning slowly
+    const bool flipped = k == 4 || k == 5;
+    e.refined = facing_pose(flipped ? yaw + kPi : yaw);
+    e.alternative = facing_pose(flipped ? yaw : yaw + kPi);
+    e.has_alternative = true;
+    e.iou_refined = flipped ? 0.80 : 0.82;
+    e.iou_alternative = flipped ? 0.79 : 0.60;  // the right facing fits about as well
+    frames.push_back(3 * k);
+  }
+  // The last frame has no alternative: it stays as it is.
+  clip.back().has_alternative = false;
+  std::vector<InitialPose*> sequence;
+  for (InitialPose& e : clip) sequence.push_back(&e);
+  EXPECT_EQ(resolve_facing(sequence, frames, camera), 2);
+  for (int k = 0; k < 12; ++k) {
+    const InitialPose& e = clip[static_cast<size_t>(k)];
+    EXPECT_EQ(e.facing_swapped, k == 4 || k == 5) << k;
+    EXPECT_GT(horizontal_facing(e.refined, up).dot(horizontal_facing(facing_pose(0.05 * k), up)), 0.9) << k;
+  }
+  EXPECT_DOUBLE_EQ(clip[4].iou_refined, 0.79);  // the pose's own fit came with it
+
+  // One frame cannot turn round on its own, however much better the other
+  // facing fits it; a run of frames whose other facing fits clearly better can.
+  for (InitialPose& e : clip) {
+    e.facing_swapped = false;
+    e.iou_refined = 0.82;
+    e.iou_alternative = 0.60;
+  }
+  clip[8].iou_refined = 0.40;
+  clip[8].iou_alternative = 0.99;
+  EXPECT_EQ(resolve_facing(sequence, frames, camera), 0);
+  for (int k = 6; k <= 10; ++k) {
+    clip[static_cast<size_t>(k)].iou_refined = 0.5;
+    clip[static_cast<size_t>(k)].iou_alternative = 0.8;
+  }
+  EXPECT_EQ(resolve_facing(sequence, frames, camera), 5);
+  for (int k = 0; k < 12; ++k) EXPECT_EQ(clip[static_cast<size_t>(k)].facing_swapped, k >= 6 && k <= 10) << k;
+  EXPECT_THROW(resolve_facing(sequence, std::vector<int>(3), camera), InputError);
 }
 
 TEST(InitialPose, RefusesEmptyMasksAndWrongSizes) {

@@ -188,6 +188,34 @@ TEST(WidthRefinement, RecoversThickerLimbs) {
   EXPECT_DOUBLE_EQ(w.width_scale[index(Part::kLeftThigh)], w.width_scale[index(Part::kRightThigh)]);
 }
 
+TEST(LengthRefinement, RecoversShorterArmsAndKeepsTheLegs) {
+  const BodyShape standard = BodyShape::standard_adult();
+  BodyShape person = standard;
+  for (const Part p : {Part::kLeftUpperArm, Part::kRightUpperArm, Part::kLeftForearm, Part::kRightForearm})
+    person.parts[index(p)].length *= 0.88;
+  person.attach_joints_to_bones();
+  const CameraModel camera = test_camera();
+  std::vector<ShapeSample> samples;
+  for (int f = 0; f < 24; f += 3) {
+    BodyPose pose = moving(f);
+    // Arms out to the side, where the silhouette shows where they end.
+    pose.joint_rotation[index(Part::kLeftUpperArm)].z() = 0.9 + 0.02 * f;
+    pose.joint_rotation[index(Part::kRightUpperArm)].z() = -0.8;
+    samples.push_back({pose, render_model(person, forward_kinematics(person, pose), camera, false).mask()});
+  }
+  const LengthRefinement r = refine_part_lengths(standard, samples, camera);
+  EXPECT_GT(r.iou_after, r.iou_before + 0.01);
+  const double arm = (r.length_scale[index(Part::kLeftUpperArm)] * standard.parts[index(Part::kLeftUpperArm)].length +
+                      r.length_scale[index(Part::kLeftForearm)] * standard.parts[index(Part::kLeftForearm)].length) /
+                     (standard.parts[index(Part::kLeftUpperArm)].length + standard.parts[index(Part::kLeftForearm)].length);
+  EXPECT_NEAR(arm, 0.88, 0.04);
+  EXPECT_NEAR(r.length_scale[index(Part::kLeftThigh)], 1.0, 0.04);
+  EXPECT_NEAR(r.length_scale[index(Part::kLeftShin)], 1.0, 0.04);
+  EXPECT_DOUBLE_EQ(r.length_scale[index(Part::kLeftForearm)], r.length_scale[index(Part::kRightForearm)]);
+  EXPECT_DOUBLE_EQ(r.length_scale[index(Part::kTorso)], 1.0);
+  EXPECT_THROW(refine_part_lengths(standard, {}, camera), InputError);
+}
+
 TEST(JointFit, RecoversAPoseFromItsJoints) {
   const BodyShape shape = BodyShape::standard_adult(1.8);
   BodyPose truth = moving(10);

@@ -14,6 +14,8 @@
 namespace kagemusha {
 namespace {
 
+constexpr double kPi = 3.14159265358979323846;
+
 cv::Rect mask_box(const cv::Mat& mask) { return cv::boundingRect(mask); }
 
 double mean_focal(const CameraModel& c) { return 0.5 * (c.K(0, 0) + c.K(1, 1)); }
@@ -145,7 +147,143 @@ BodyPose ekf_pass(BodyPose pose, const std::vector<Candidate>& candidates, const
   return pose;
 }
 
+
+double silhouette_iou(const BodyShape& shape, const BodyPose& pose, const CameraModel& camera, const cv::Mat& mask) {
+  return mask_iou(render_model(shape, forward_kinematics(shape, pose), camera, false).mask(), mask);
+}
+
+Candidate candidate_for(const BodyPose& pose, const cv::Mat& work_mask, const BodyShape& shape,
+                        const CameraModel& work_camera) {
+  Candidate c;
+  c.pose = pose;
+  c.image = render_model(shape, forward_kinematics(shape, pose), work_camera);
+  c.lines = centre_lines(work_mask, c.image);
+  return c;
+}
+
+// The patent's single pass, repeated: after each pass the refined pose is
+// rendered again and its own centre lines replace the first candidate's, so
+// a part the match placed a little off is pulled the rest of the way.
+BodyPose refine_by_ekf(BodyPose pose, std::vector<Candidate>& candidates, const cv::Mat& work_mask,
+                       const BodyShape& shape, const CameraModel& work_camera, double scale,
+                       const InitialPoseSettings& settings, std::array<PartEstimate, kPartCount>& parts) {
+  for (int pass = 0; pass < std::max(1, settings.ekf_passes); ++pass) {
+    if (pass > 0) candidates.front() = candidate_for(pose, work_mask, shape, work_camera);
+    pose = ekf_pass(pose, candidates, shape, work_camera, scale, settings, parts);
+  }
+  return pose;
+}
+
+// The best match that faces the other way from `out.refined`, placed and
+// refined like the first. Which way an entry faces in the real camera is
+// known before placing it (its view and body rotation on the person's ray),
+// so only the one chosen is rendered.
+void add_facing_alternative(InitialPose& out, const NormalisedSilhouette& query, const cv::Mat& work_mask,
+                            const CameraModel& work_camera, const CameraModel& camera, const BodyShape& shape,
+                            const SilhouetteDatabase& database, double scale, const InitialPoseSettings& settings) {
+  const Eigen::Vector3d up = world_up_in_camera(camera);
+  const Eigen::Vector3d facing = horizontal_facing(out.refined, up);
+  if (facing.isZero()) return;
+  const Eigen::Vector3d ray =
+      work_camera.pixel_ray(Eigen::Vector2d(query.box.x + 0.5 * query.box.width, query.box.y + 0.5 * query.box.height));
+  const std::vector<DatabaseMatch> wider =
+      database.query(silhouette_descriptor(query.mask), std::max(settings.alternative_search, settings.candidates));
+  const double limit = out.match_distance + settings.alternative_tolerance;
+  for (const DatabaseMatch& m : wider) {
+    if (m.distance > limit) break;
+    const DatabaseEntry& entry = database.entry(static_cast<size_t>(m.entry));
+    BodyPose turned;
+    turned.root_rotation = vector_from_rotation(view_on_ray(ray, up, entry.view.yaw) * entry.body_rotation());
+    if (horizontal_facing(turned, up).dot(facing) >= 0.0) continue;
+    std::vector<Candidate> candidates{
+        candidate_for(place_entry(entry, query, work_mask, work_camera, shape, database, up), work_mask, shape, work_camera)};
+    std::array<PartEstimate, kPartCount> parts{};
+    const BodyPose placed = candidates.front().pose;
+    out.alternative_matched = placed;
+    out.alternative = settings.run_ekf ? refine_by_ekf(placed, candidates, work_mask, shape, work_camera, scale, settings, parts)
+                                       : placed;
+    out.iou_alternative = silhouette_iou(shape, out.alternative, work_camera, work_mask);
+    out.alternative_match_distance = m.distance;
+    out.has_alternative = true;
+    return;
+  }
+}
+
 }  // namespace
+
+Eigen::Vector3d horizontal_facing(const BodyPose& pose, const Eigen::Vector3d& up) {
+  const Eigen::Vector3d u = up.normalized();
+  const Eigen::Vector3d forward = rotation_from_vector(pose.root_rotation) * Eigen::Vector3d::UnitZ();
+  const Eigen::Vector3d flat = forward - forward.dot(u) * u;
+  return flat.norm() < 1e-3 ? Eigen::Vector3d::Zero() : Eigen::Vector3d(flat.normalized());
+}
+
+int resolve_facing(std::vector<InitialPose*>& estimates, const std::vector<int>& frames, const CameraModel& camera) {
+  if (estimates.size() != frames.size()) throw InputError("resolve_facing: one frame number per estimate");
+  const size_t n = estimates.size();
+  if (n < 2) return 0;
+  const Eigen::Vector3d up = world_up_in_camera(camera);
+  // State 0: the refined pose, 1: the alternative (when there is one).
+  auto facing_of = [&](size_t i, int s) {
+    const InitialPose& e = *estimates[i];
+    return horizontal_facing(s == 0 ? e.refined : e.alternative, up);
+  };
+  auto available = [&](size_t i, int s) { return s == 0 || estimates[i]->has_alternative; };
+  // Cost of a state: how much worse its refined pose fits the silhouette
+  // than the other state's (0.01 of IoU is one unit). The first estimate
+  // was chosen by the database distance, before refinement, so the
+  // alternative may fit better.
+  auto fit_cost = [&](size_t i, int s) {
+    const InitialPose& e = *estimates[i];
+    if (!e.has_alternative) return 0.0;
+    const double best = std::max(e.iou_refined, e.iou_alternative);
+    return (best - (s == 0 ? e.iou_refined : e.iou_alternative)) / 0.02;
+  };
+  // Cost of turning between neighbouring estimates, in units of a quick
+  // turn: 0.2 radians a frame (340 degrees a second at 30 fps, a pirouette)
+  // costs 1. Half a circle between frames a tenth of a second apart costs
+  // 27 (a quarter of an IoU): it is nearly always a flip. The cap keeps a
+  // long gap or a genuine spin from outweighing every frame's own fit.
+  auto turn_cost = [&](size_t i, int a, size_t j, int b) {
+    const Eigen::Vector3d fa = facing_of(i, a), fb = facing_of(j, b);
+    if (fa.isZero() || fb.isZero()) return 0.0;
+    const double angle = std::acos(std::clamp(fa.dot(fb), -1.0, 1.0));
+    const double allowed = std::min(kPi, 0.2 * std::max(1, frames[j] - frames[i]));
+    return std::min(40.0, std::pow(angle / allowed, 2.0));
+  };
+  constexpr double kInf = std::numeric_limits<double>::infinity();
+  std::vector<std::array<double, 2>> cost(n);
+  std::vector<std::array<int, 2>> from(n);
+  for (int s = 0; s < 2; ++s) cost[0][s] = available(0, s) ? fit_cost(0, s) : kInf;
+  for (size_t i = 1; i < n; ++i)
+    for (int s = 0; s < 2; ++s) {
+      cost[i][s] = kInf;
+      if (!available(i, s)) continue;
+      for (int r = 0; r < 2; ++r) {
+        if (cost[i - 1][r] == kInf) continue;
+        const double c = cost[i - 1][r] + turn_cost(i - 1, r, i, s) + fit_cost(i, s);
+        if (c < cost[i][s]) {
+          cost[i][s] = c;
+          from[i][s] = r;
+        }
+      }
+    }
+  int state = cost[n - 1][1] < cost[n - 1][0] ? 1 : 0;
+  int swapped = 0;
+  for (size_t k = n; k-- > 0;) {
+    InitialPose& e = *estimates[k];
+    if (state == 1) {
+      std::swap(e.refined, e.alternative);
+      std::swap(e.matched, e.alternative_matched);
+      std::swap(e.iou_refined, e.iou_alternative);
+      std::swap(e.match_distance, e.alternative_match_distance);
+      e.facing_swapped = !e.facing_swapped;
+      ++swapped;
+    }
+    if (k > 0) state = from[k][state];
+  }
+  return swapped;
+}
 
 double frame_confidence(const InitialPose& r) {
   // A silhouette cut by the frame's edge matches the database's whole bodies
@@ -321,25 +459,13 @@ InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera
   out.seconds_match = seconds_since(t0);
 
   const auto t1 = Clock::now();
-  BodyPose pose = out.matched;
-  if (settings.run_ekf) {
-    // The patent's single pass, repeated: after each pass the refined pose is
-    // rendered again and its own centre lines join the candidates, so a part
-    // the match placed a little off is pulled the rest of the way.
-    for (int pass = 0; pass < std::max(1, settings.ekf_passes); ++pass) {
-      if (pass > 0) {
-        Candidate c;
-        c.pose = pose;
-        c.image = render_model(shape, forward_kinematics(shape, pose), work_camera);
-        c.lines = centre_lines(work_mask, c.image);
-        candidates.front() = std::move(c);
-      }
-      pose = ekf_pass(pose, candidates, shape, work_camera, scale, settings, out.parts);
-    }
-  }
+  const BodyPose pose = settings.run_ekf ? refine_by_ekf(out.matched, candidates, work_mask, shape, work_camera, scale,
+                                                         settings, out.parts)
+                                         : out.matched;
   out.refined = pose;
-  out.iou_refined = mask_iou(render_model(shape, forward_kinematics(shape, pose), work_camera, false).mask(), work_mask);
+  out.iou_refined = silhouette_iou(shape, pose, work_camera, work_mask);
   out.seconds_ekf = seconds_since(t1);
+  if (settings.facing_alternative) add_facing_alternative(out, query, work_mask, work_camera, camera, shape, database, scale, settings);
   out.confidence = frame_confidence(out);
   return out;
 }

@@ -4,8 +4,11 @@
 #include <cmath>
 #include <cstdlib>
 
+#include <opencv2/imgproc.hpp>
+
 #include "kagemusha/pipeline/floor.h"
 #include "kagemusha/pipeline/take_update.h"
+#include "kagemusha/track/shape_refinement.h"
 #include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/util/errors.h"
@@ -25,7 +28,7 @@ nlohmann::json pose_record(const InitialPose& r, const BodyPose& world_pose, dou
   for (int i = 0; i < kPartCount; ++i) parts[part_name(static_cast<Part>(i))] = r.parts[i].observed ? r.parts[i].confidence : 0.0;
   pose["part_confidence"] = parts;
   pose["match"] = {{"distance", r.match_distance}, {"family", pose_family_name(r.family)},
-                   {"iou", r.iou_refined}, {"spread_m", r.spread_m}};
+                   {"iou", r.iou_refined}, {"spread_m", r.spread_m}, {"facing_swapped", r.facing_swapped}};
   return pose;
 }
 
@@ -39,7 +42,17 @@ nlohmann::json InitialPoseJobReport::to_json() const {
           {"height_source", height_source},
           {"seconds", seconds},
           {"median_ms_match", median_ms_match},
-          {"median_ms_ekf", median_ms_ekf}};
+          {"median_ms_ekf", median_ms_ekf},
+          {"length_frames", length_frames},
+          {"length_scale", length_scale_json()},
+          {"facing_swaps", facing_swaps}};
+}
+
+nlohmann::json InitialPoseJobReport::length_scale_json() const {
+  nlohmann::json j = nlohmann::json::object();
+  for (const Part p : {Part::kLeftUpperArm, Part::kLeftForearm, Part::kLeftThigh, Part::kLeftShin})
+    j[std::string(part_name(p)).substr(5)] = length_scale[index(p)];  // "upper_arm": left and right share it
+  return j;
 }
 
 fs::path default_database_path() {
@@ -62,6 +75,8 @@ SilhouetteDatabase load_or_build_database(const fs::path& path, const ProgressCa
   return db;
 }
 
+namespace {
+
 // Model-vs-mask IoU above which a frame may vote on the height from the
 // floor when too few frames are confident.
 constexpr double kFloorFallbackIou = 0.6;
@@ -79,6 +94,141 @@ double densest_cluster_median(const std::vector<double>& values, double relative
   return median(best);
 }
 
+// The height scale (of `start`) that stands the placed bodies on the floor of
+// a calibrated camera; 1 and a warning when it cannot be told.
+double floor_height_scale(const std::vector<InitialPose>& estimates, const BodyShape& start, const CameraModel& camera,
+                          double confident, ClipInitialPose& out) {
+  std::vector<double> scales, fallback;
+  for (const InitialPose& e : estimates) {
+    const auto s = floor_scale(start, e.refined, camera);
+    if (!s) continue;
+    if (e.confidence >= confident) scales.push_back(*s);
+    if (e.iou_refined >= kFloorFallbackIou && !e.truncated) fallback.push_back(*s);
+  }
+  double s = median(scales);
+  out.height_source = "floor_plane";
+  if (scales.size() < 3 && fallback.size() >= 5) {
+    // No (or too few) confident frames, as with a person who jumps or
+    // turns on one spot: every frame whose model fits its mask well votes.
+    // Frames with a foot on the floor agree with each other; frames with
+    // both feet in the air ask for larger scales, each its own (it would be
+    // pushed down to the floor). So the densest cluster of votes wins.
+    s = densest_cluster_median(fallback, 0.03);
+    out.height_source = "floor_plane_all_frames";
+  }
+  if ((scales.size() >= 3 || fallback.size() >= 5) && s * start.height > 1.2 && s * start.height < 2.2) return s;
+  out.height_source = "default";
+  out.warnings.push_back("initial pose: could not estimate the person's height from the floor; using 1.70 m");
+  return 1.0;
+}
+
+BodyShape with_length_scales(const BodyShape& base, const std::array<double, kPartCount>& scale) {
+  BodyShape s = base;
+  for (int i = 0; i < kPartCount; ++i) s.parts[i].length *= scale[i];
+  s.attach_joints_to_bones();
+  return s;
+}
+
+void scale_about_camera(InitialPose& e, double s) {
+  // Scaling about the camera centre keeps the image: only depth changes.
+  e.matched.root_position *= s;
+  e.refined.root_position *= s;
+  e.alternative.root_position *= s;
+  e.alternative_matched.root_position *= s;
+}
+
+// Confident frames whose body is whole in the picture, at most `limit`
+// spread over the clip, with their masks at a size the refinement can
+// afford (the frame scaled to at most 640 pixels across).
+std::vector<ShapeSample> length_samples(const std::vector<InitialPose>& estimates, const MaskSource& mask_of,
+                                        double confident, double scale, size_t limit) {
+  std::vector<size_t> picked;
+  for (size_t k = 0; k < estimates.size(); ++k)
+    if (estimates[k].confidence >= confident && !estimates[k].truncated) picked.push_back(k);
+  std::vector<ShapeSample> samples;
+  const size_t step = std::max<size_t>(1, (picked.size() + limit - 1) / limit);
+  for (size_t n = 0; n < picked.size(); n += step) {
+    cv::Mat mask = mask_of(picked[n]), small;
+    if (scale < 1.0) {
+      cv::resize(mask, small, cv::Size(), scale, scale, cv::INTER_AREA);
+      cv::threshold(small, small, 127, 255, cv::THRESH_BINARY);
+    } else {
+      small = mask;
+    }
+    samples.push_back({estimates[picked[n]].refined, small});
+  }
+  return samples;
+}
+
+}  // namespace
+
+ClipInitialPose initialise_clip(const std::vector<int>& frames, const MaskSource& mask_of, const CameraModel& camera,
+                                const SilhouetteDatabase& db, const ClipInitialPoseOptions& o,
+                                const ProgressCallback& progress) {
+  if (o.height != 0.0 && !(o.height > 0.5 && o.height < 2.6))
+    throw InputError("height " + std::to_string(o.height) + " m is not a plausible adult height (give metres, e.g. 1.75)");
+  if (frames.empty()) throw InputError("initial pose: no frame to estimate");
+  ClipInitialPose out;
+  const BodyShape start = BodyShape::standard_adult(o.height > 0 ? o.height : 1.70);
+  const bool lengths_wanted = o.refine_lengths;
+  const double pass_share = lengths_wanted ? 0.45 : 0.9;
+  auto estimate_all = [&](const BodyShape& shape, double from, const char* what) {
+    std::vector<InitialPose> estimates;
+    for (size_t k = 0; k < frames.size(); ++k) {
+      report_progress(progress, from + pass_share * static_cast<double>(k) / frames.size(),
+                      std::string(what) + ", frame " + std::to_string(frames[k]));
+      estimates.push_back(estimate_initial_pose(mask_of(k), camera, shape, db, o.settings));
+    }
+    return estimates;
+  };
+  out.estimates = estimate_all(start, 0.0, "initial pose");
+  out.first_pass_confident = static_cast<int>(
+      std::count_if(out.estimates.begin(), out.estimates.end(), [&](const InitialPose& e) { return e.confidence >= o.confident; }));
+
+  // Height: given, or from the floor of a calibrated camera.
+  double scale = 1.0;
+  out.height_source = o.height > 0 ? "given" : "default";
+  if (o.height <= 0 && camera.source == "calibration") scale = floor_height_scale(out.estimates, start, camera, o.confident, out);
+  out.shape = start.scaled(scale);
+  for (InitialPose& e : out.estimates) scale_about_camera(e, scale);
+  out.length_scale.fill(1.0);
+
+  // Limb lengths from the confident frames' silhouettes, then every frame
+  // again with them (a forearm 10 % too long pulls the matched pose off).
+  const double work = std::min(1.0, 640.0 / camera.width);
+  const CameraModel work_camera = camera_frame_of(work < 1.0 ? camera.scaled(work) : camera);
+  const BodyShape sized = out.shape;
+  for (int round = 0; lengths_wanted && round < o.length_rounds; ++round) {
+    const std::vector<ShapeSample> samples = length_samples(out.estimates, mask_of, o.confident, work, 40);
+    if (static_cast<int>(samples.size()) < o.min_length_frames) break;
+    out.length_frames = static_cast<int>(samples.size());
+    report_progress(progress, 0.46, "limb lengths from " + std::to_string(samples.size()) + " frames");
+    // Bounds relative to the standard adult's (scaled to the height), not to
+    // the last round's, so rounds cannot wander off together.
+    const LengthRefinement r = refine_part_lengths(out.shape, samples, work_camera,
+                                                   std::max(o.lowest_length, 0.5), std::min(o.highest_length, 2.0));
+    std::array<double, kPartCount> total{};
+    bool changed = false;
+    for (int i = 0; i < kPartCount; ++i) {
+      total[i] = std::clamp(out.length_scale[i] * r.length_scale[i], o.lowest_length, o.highest_length);
+      changed = changed || std::abs(total[i] / out.length_scale[i] - 1.0) > 0.01;
+    }
+    if (!changed) break;
+    out.length_scale = total;
+    out.shape = with_length_scales(sized, total);
+    out.estimates = estimate_all(out.shape, 0.5, "initial pose with the person's limb lengths");
+  }
+  if (o.resolve_facing) {
+    std::vector<InitialPose*> sequence;
+    for (InitialPose& e : out.estimates) sequence.push_back(&e);
+    out.facing_swaps = resolve_facing(sequence, frames, camera);
+    // The swapped frames' confidence follows their new pose's fit.
+    for (InitialPose& e : out.estimates)
+      if (e.facing_swapped) e.confidence = frame_confidence(e);
+  }
+  return out;
+}
+
 InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const ProgressCallback& progress) {
   const auto t0 = Clock::now();
   Take take = read_take(o.take);
@@ -87,69 +237,50 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
   if (o.height != 0.0 && !(o.height > 0.5 && o.height < 2.6))
     throw InputError("height " + std::to_string(o.height) + " m is not a plausible adult height (give metres, e.g. 1.75)");
   const SilhouetteDatabase db = load_or_build_database(o.database, progress);
-  const BodyShape start_shape = BodyShape::standard_adult(o.height > 0 ? o.height : 1.70);
 
-  struct Estimate {
-    size_t frame;
-    InitialPose pose;
-  };
-  std::vector<Estimate> estimates;
   std::vector<size_t> todo;
   for (size_t i = 0; i < take.frames.size(); ++i)
     if (take.frames[i].quality.person_found && !take.frames[i].mask.empty()) todo.push_back(i);
   if (todo.empty()) throw InputError(o.take.string() + ": no frame of this take has a person mask; run ./kagemusha silhouettes first");
-  std::vector<double> ms_match, ms_ekf;
+  std::vector<size_t> chosen;
+  std::vector<int> frame_numbers;
   for (size_t k = 0; k < todo.size(); k += static_cast<size_t>(o.stride)) {
-    const size_t i = todo[k];
-    report_progress(progress, 0.05 + 0.9 * static_cast<double>(k) / todo.size(),
-           "initial pose, frame " + std::to_string(take.frames[i].index));
-    const cv::Mat mask = read_mask_png(o.take / take.frames[i].mask);
-    InitialPose r = estimate_initial_pose(mask, camera, start_shape, db, o.settings);
-    ms_match.push_back(r.seconds_match * 1000);
-    ms_ekf.push_back(r.seconds_ekf * 1000);
-    estimates.push_back({i, std::move(r)});
+    chosen.push_back(todo[k]);
+    frame_numbers.push_back(take.frames[todo[k]].index);
   }
+  const MaskSource mask_of = [&](size_t k) { return read_mask_png(o.take / take.frames[chosen[k]].mask); };
+  ClipInitialPoseOptions clip = o.clip;
+  clip.height = o.height;
+  clip.confident = o.confident;
+  clip.settings = o.settings;
+  ClipInitialPose result = initialise_clip(frame_numbers, mask_of, camera, db, clip, [&](double f, const std::string& m) {
+    return !progress || progress(0.05 + 0.9 * f, m);
+  });
+  for (const std::string& w : result.warnings) take.warnings.push_back(w);
 
   InitialPoseJobReport rep;
-  // Height: given, or from the floor on confident frames of a calibrated camera.
-  double scale = 1.0;
-  rep.height_source = o.height > 0 ? "given" : "default";
-  if (o.height <= 0 && camera.source == "calibration") {
-    std::vector<double> scales, fallback;
-    for (const Estimate& e : estimates) {
-      const auto s = floor_scale(start_shape, e.pose.refined, camera);
-      if (!s) continue;
-      if (e.pose.confidence >= o.confident) scales.push_back(*s);
-      if (e.pose.iou_refined >= kFloorFallbackIou && !e.pose.truncated) fallback.push_back(*s);
-    }
-    double s = median(scales);
-    rep.height_source = "floor_plane";
-    if (scales.size() < 3 && fallback.size() >= 5) {
-      // No (or too few) confident frames, as with a person who jumps or
-      // turns on one spot: every frame whose model fits its mask well votes.
-      // Frames with a foot on the floor agree with each other; frames with
-      // both feet in the air ask for larger scales, each its own (it would be
-      // pushed down to the floor). So the densest cluster of votes wins.
-      s = densest_cluster_median(fallback, 0.03);
-      rep.height_source = "floor_plane_all_frames";
-    }
-    if ((scales.size() >= 3 || fallback.size() >= 5) && s * start_shape.height > 1.2 && s * start_shape.height < 2.2) {
-      scale = s;
-    } else {
-      rep.height_source = "default";
-      take.warnings.push_back("initial pose: could not estimate the person's height from the floor; using 1.70 m");
-    }
-  }
-  const BodyShape shape = start_shape.scaled(scale);
+  rep.height_source = result.height_source;
+  rep.length_scale = result.length_scale;
+  rep.length_frames = result.length_frames;
+  rep.facing_swaps = result.facing_swaps;
+  const BodyShape& shape = result.shape;
   rep.height = shape.height;
+  std::vector<double> ms_match, ms_ekf;
+  for (const InitialPose& e : result.estimates) {
+    ms_match.push_back(e.seconds_match * 1000);
+    ms_ekf.push_back(e.seconds_ekf * 1000);
+  }
+  struct Estimate {
+    size_t frame;
+    InitialPose& pose;
+  };
+  std::vector<Estimate> estimates;
+  for (size_t k = 0; k < chosen.size(); ++k) estimates.push_back({chosen[k], result.estimates[k]});
 
   double best = -1.0;
   for (Estimate& e : estimates) {
     TakeFrame& frame = take.frames[e.frame];
-    // Scaling about the camera centre keeps the image: only depth changes.
-    BodyPose camera_pose = e.pose.refined;
-    camera_pose.root_position *= scale;
-    frame.pose = pose_record(e.pose, pose_camera_to_world(camera_pose, camera), e.pose.confidence);
+    frame.pose = pose_record(e.pose, pose_camera_to_world(e.pose.refined, camera), e.pose.confidence);
     remove_flag(frame.quality, "init_confident");
     if (e.pose.confidence >= o.confident) {
       add_flag(frame.quality, "init_confident");

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 
+#include <opencv2/core.hpp>
+
 #include "kagemusha/model/rasterizer.h"
 #include "kagemusha/util/errors.h"
 
@@ -24,6 +26,31 @@ double mean_iou(const BodyShape& shape, const std::vector<ShapeSample>& samples,
   for (const ShapeSample& s : samples)
     sum += mask_iou(render_model(shape, forward_kinematics(shape, s.pose), camera, false).mask(), s.mask);
   return sum / samples.size();
+}
+
+// Pooled IoU: the samples' intersections over their unions, so a frame where
+// the person is small weighs as little as its pixels.
+double pooled_iou(const BodyShape& shape, const std::vector<ShapeSample>& samples, const CameraModel& camera) {
+  double inter = 0.0, uni = 0.0;
+  for (const ShapeSample& s : samples) {
+    const cv::Mat model = render_model(shape, forward_kinematics(shape, s.pose), camera, false).mask();
+    cv::Mat a, b;
+    cv::compare(model, 0, a, cv::CMP_GT);
+    cv::compare(s.mask, 0, b, cv::CMP_GT);
+    cv::Mat both, either;
+    cv::bitwise_and(a, b, both);
+    cv::bitwise_or(a, b, either);
+    inter += cv::countNonZero(both);
+    uni += cv::countNonZero(either);
+  }
+  return uni > 0 ? inter / uni : 0.0;
+}
+
+BodyShape with_lengths(const BodyShape& base, const std::array<double, kPartCount>& scale) {
+  BodyShape s = base;
+  for (int i = 0; i < kPartCount; ++i) s.parts[i].length *= scale[i];
+  s.attach_joints_to_bones();
+  return s;
 }
 
 }  // namespace
@@ -61,6 +88,47 @@ WidthRefinement refine_part_widths(const BodyShape& shape, const std::vector<Sha
   }
   for (int i = 0; i < kPartCount; ++i) out.width_scale[i] = std::sqrt(scales[2 * i] * scales[2 * i + 1]);
   out.shape = with_scales(shape, scales);
+  out.iou_after = best;
+  return out;
+}
+
+LengthRefinement refine_part_lengths(const BodyShape& shape, const std::vector<ShapeSample>& samples,
+                                     const CameraModel& camera, double lowest, double highest) {
+  if (samples.empty()) throw InputError("length refinement needs at least one frame");
+  if (!(lowest > 0.0 && lowest <= 1.0 && highest >= 1.0)) throw InputError("length refinement: bad scale range");
+  LengthRefinement out;
+  std::array<double, kPartCount> scales;
+  scales.fill(1.0);
+  out.iou_before = pooled_iou(shape, samples, camera);
+  double best = out.iou_before;
+  // Proximal parts first (a thigh moves the whole shin), then the distal
+  // ones; coarse steps, then finer ones, so a length 15 % off is reached.
+  const Part order[] = {Part::kLeftUpperArm, Part::kLeftThigh, Part::kLeftForearm, Part::kLeftShin};
+  for (const double step : {0.06, 0.03, 0.015}) {
+    for (int round = 0; round < 2; ++round) {
+      bool moved = false;
+      for (const Part p : order) {
+        const int i = index(p), twin = index(mirror_of(p));
+        const double current = scales[i];
+        double chosen = current;
+        for (const double factor : {1.0 - step, 1.0 + step}) {
+          auto trial = scales;
+          trial[i] = trial[twin] = std::clamp(current * factor, lowest, highest);
+          if (trial[i] == current) continue;
+          const double iou = pooled_iou(with_lengths(shape, trial), samples, camera);
+          if (iou > best + 1e-4) {
+            best = iou;
+            chosen = trial[i];
+          }
+        }
+        moved = moved || chosen != current;
+        scales[i] = scales[twin] = chosen;
+      }
+      if (!moved) break;
+    }
+  }
+  out.length_scale = scales;
+  out.shape = with_lengths(shape, scales);
   out.iou_after = best;
   return out;
 }

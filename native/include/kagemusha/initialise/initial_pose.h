@@ -31,6 +31,14 @@ struct InitialPoseSettings {
   double rotation_sigma_torso = 0.25, rotation_sigma_limb = 0.45;  // radians
   double translation_sigma_torso = 0.06;  // metres across the view (depth: 4x)
   double translation_sigma_limb = 0.01;   // a limb stays on its parent's joint
+  // Also estimate the best pose that faces the other way (a silhouette says
+  // little about front and back: a body seen from behind with its limbs
+  // mirrored casts nearly the same one), from database matches within
+  // `alternative_tolerance` of the best among the best `alternative_search`.
+  // A clip can then choose between the two by continuity (resolve_facing).
+  bool facing_alternative = true;
+  int alternative_search = 48;
+  double alternative_tolerance = 0.12;
 };
 
 struct PartEstimate {
@@ -56,11 +64,30 @@ struct InitialPose {
   bool truncated = false;       // the silhouette touches the frame's edge (part of the body is outside)
   double confidence = 0.0;      // 0..1, used to choose frames fit for processing
   double seconds_match = 0.0, seconds_ekf = 0.0;
+  // The best estimate facing the other way (see InitialPoseSettings).
+  bool has_alternative = false;
+  BodyPose alternative;          // refined
+  BodyPose alternative_matched;  // as placed, before the EKF
+  double iou_alternative = 0.0;
+  double alternative_match_distance = 0.0;
+  bool facing_swapped = false;  // resolve_facing took the alternative
 };
 
 // Throws InputError when the mask is empty or the camera does not fit it.
 InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera, const BodyShape& shape,
                                   const SilhouetteDatabase& database, const InitialPoseSettings& settings = {});
+
+// The body's forward direction (its z) projected onto the horizontal plane
+// of `up`, normalised; zero when the body lies along `up`.
+Eigen::Vector3d horizontal_facing(const BodyPose& pose, const Eigen::Vector3d& up);
+
+// Over a clip (estimates in time order, `frames` their frame numbers),
+// choose each frame's facing — the refined pose or its alternative — so the
+// body turns as little as it can from frame to frame while each frame's
+// choice still fits its silhouette (Viterbi over the two states per frame).
+// Swapped frames get the alternative as `refined` (and the old refined pose
+// as the alternative), with `facing_swapped` set. Returns how many swapped.
+int resolve_facing(std::vector<InitialPose*>& estimates, const std::vector<int>& frames, const CameraModel& camera);
 
 // Frame confidence of an estimate (0..1): silhouette agreement, match
 // distance and the agreement of the best matches among themselves; 0 for a

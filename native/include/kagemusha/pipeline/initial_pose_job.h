@@ -5,7 +5,9 @@
 // processing need be used), the person's height is estimated from the floor
 // when the camera is calibrated, and the take is rewritten with poses,
 // per-part confidences and the body model.
+#include <array>
 #include <filesystem>
+#include <functional>
 #include <string>
 
 #include <nlohmann/json.hpp>
@@ -15,6 +17,41 @@
 
 namespace kagemusha {
 
+// The k-th frame's person mask (CV_8U, the camera's size).
+using MaskSource = std::function<cv::Mat(size_t)>;
+
+struct ClipInitialPoseOptions {
+  double height = 0.0;          // person's height in metres; 0 = from the floor (calibrated camera), else 1.70
+  double confident = 0.5;       // frame-confidence threshold
+  // Estimate the limbs' lengths from the confident frames' silhouettes
+  // (at least `min_length_frames` of them), then estimate again with them.
+  bool refine_lengths = true;
+  int min_length_frames = 5;
+  double lowest_length = 0.85, highest_length = 1.15;  // of the standard adult's
+  int length_rounds = 1;        // estimate lengths, re-estimate poses; this many times (a second round: -1 mm)
+  bool resolve_facing = true;   // choose front/back by continuity over the clip
+  InitialPoseSettings settings;
+};
+
+struct ClipInitialPose {
+  BodyShape shape;                          // the person's, as the estimates use it
+  std::string height_source;                // "given", "floor_plane", "floor_plane_all_frames", "default"
+  std::vector<InitialPose> estimates;       // one per frame, camera frame
+  std::array<double, kPartCount> length_scale{};  // of the standard adult's lengths (1: unchanged)
+  int length_frames = 0;                    // frames the lengths were estimated from
+  int first_pass_confident = 0;             // confident frames with the standard adult
+  int facing_swaps = 0;                     // frames whose facing continuity turned round
+  std::vector<std::string> warnings;
+};
+
+// Claim 1's initial pose over a clip: every frame matched and refined, the
+// person's height from the floor and limb lengths from the silhouettes, and
+// front/back chosen by continuity. `frames` are the frames' numbers (time
+// order); `mask_of(k)` is called once or twice per frame.
+ClipInitialPose initialise_clip(const std::vector<int>& frames, const MaskSource& mask_of, const CameraModel& camera,
+                                const SilhouetteDatabase& database, const ClipInitialPoseOptions& options,
+                                const ProgressCallback& progress = nullptr);
+
 struct InitialPoseJobOptions {
   std::filesystem::path take;           // input take (with masks)
   std::filesystem::path output_take;    // "" = replace the input take
@@ -23,6 +60,7 @@ struct InitialPoseJobOptions {
   int stride = 1;                       // every Nth frame with a person
   double confident = 0.5;               // frame-confidence threshold
   InitialPoseSettings settings;
+  ClipInitialPoseOptions clip;          // limb lengths and facing (its height, confident, settings: the above)
 };
 
 struct InitialPoseJobReport {
@@ -33,7 +71,11 @@ struct InitialPoseJobReport {
   std::string height_source;            // "given", "floor_plane", "default"
   double seconds = 0.0;
   double median_ms_match = 0.0, median_ms_ekf = 0.0;
+  std::array<double, kPartCount> length_scale{};
+  int length_frames = 0;
+  int facing_swaps = 0;
   nlohmann::json to_json() const;
+  nlohmann::json length_scale_json() const;
 };
 
 // The cached database every command uses unless told otherwise:

@@ -29,4 +29,20 @@ struct WidthRefinement {
 WidthRefinement refine_part_widths(const BodyShape& shape, const std::vector<ShapeSample>& samples,
                                    const CameraModel& camera, double lowest = 0.7, double highest = 1.8);
 
+struct LengthRefinement {
+  BodyShape shape;
+  double iou_before = 0.0, iou_after = 0.0;  // pooled over the samples (intersection / union of all)
+  std::array<double, kPartCount> length_scale{};
+};
+
+// The limbs' bone lengths, refined the same way: upper arms, forearms,
+// thighs and shins (left and right sharing one factor), each scaled between
+// `lowest` and `highest` times the input's to make the posed model's
+// silhouettes agree best with the masks. People differ most in these (arm
+// length to stature varies by about 10 %), and a wrong length puts a hand or
+// a foot where the body is not. The samples' poses keep their joint angles;
+// a sample whose silhouette touches the camera's edge should be left out.
+LengthRefinement refine_part_lengths(const BodyShape& shape, const std::vector<ShapeSample>& samples,
+                                     const CameraModel& camera, double lowest = 0.8, double highest = 1.2);
+
 }  // namespace kagemusha
