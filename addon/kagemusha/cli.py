@@ -105,6 +105,8 @@ def cmd_init(args):
         stride=args.stride,
         confident=args.confident,
         run_ekf=not args.no_ekf,
+        refine_lengths=not args.standard_limbs,
+        resolve_facing=not args.no_facing,
         progress=ProgressLine(not args.quiet),
     )
     print(json.dumps({"take": os.path.abspath(args.output or args.take), **report}, indent=1))
@@ -290,7 +292,8 @@ def _initial_pose_summary(manifest, flagged):
     body = manifest.get("body_model") or {}
     return {"confident_frames": flagged.get("init_confident", []), "manual_frames": flagged.get("init_manual", []),
             "best_frame": stage["summary"].get("best_frame"), "height": body.get("height"),
-            "height_source": body.get("height_source")}
+            "height_source": body.get("height_source"), "limb_length_scale": stage["summary"].get("length_scale"),
+            "facing_swaps": stage["summary"].get("facing_swaps")}
 
 
 def _tracking_summary(manifest, flagged):
@@ -375,6 +378,10 @@ def build_parser():
     p.add_argument("--stride", type=int, default=1, help="every Nth frame")
     p.add_argument("--confident", type=float, default=0.5, help="frame-confidence threshold (0..1)")
     p.add_argument("--no-ekf", action="store_true", help="matched pose only, without the per-part EKF")
+    p.add_argument("--standard-limbs", action="store_true",
+                   help="keep the standard adult's limb lengths (default: estimated from the silhouettes)")
+    p.add_argument("--no-facing", action="store_true",
+                   help="each frame's own front/back (default: chosen by continuity over the clip)")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=cmd_init)
 

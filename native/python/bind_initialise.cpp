@@ -118,7 +118,7 @@ void bind_initialise(py::module_& m) {
   m.def(
       "estimate_take_initial_pose",
       [](const fs::path& take, const fs::path& output, const std::string& database, double height, int stride,
-         double confident, bool run_ekf, const py::object& progress) {
+         double confident, bool run_ekf, bool refine_lengths, bool resolve_facing, const py::object& progress) {
         InitialPoseJobOptions o;
         o.take = take;
         o.output_take = output;
@@ -127,14 +127,17 @@ void bind_initialise(py::module_& m) {
         o.stride = stride;
         o.confident = confident;
         o.settings.run_ekf = run_ekf;
+        o.clip.refine_lengths = refine_lengths;
+        o.clip.resolve_facing = resolve_facing;
         const InitialPoseJobReport report =
             python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_initial_pose_job(o, cb); });
         return json_to_python(report.to_json());
       },
       py::arg("take"), py::arg("output") = "", py::arg("database") = "", py::arg("height") = 0.0,
       py::arg("stride") = 1, py::arg("confident") = InitialPoseJobOptions{}.confident, py::arg("run_ekf") = true,
-      py::arg("progress") = nullptr,
-      "Initial pose of every frame of a take (silhouette database + EKF); rewrites the take (or writes output).");
+      py::arg("refine_lengths") = true, py::arg("resolve_facing") = true, py::arg("progress") = nullptr,
+      "Initial pose of every frame of a take (silhouette database + EKF, the person's height and limb lengths, "
+      "front/back by continuity); rewrites the take (or writes output).");
   m.def(
       "set_take_frame_pose",
       [](const fs::path& take, int frame, const py::object& pose) {

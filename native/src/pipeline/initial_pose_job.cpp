@@ -145,6 +145,11 @@ std::vector<ShapeSample> length_samples(const std::vector<InitialPose>& estimate
   std::vector<size_t> picked;
   for (size_t k = 0; k < estimates.size(); ++k)
     if (estimates[k].confidence >= confident && !estimates[k].truncated) picked.push_back(k);
+  if (picked.size() < 5) {
+    picked.clear();
+    for (size_t k = 0; k < estimates.size(); ++k)
+      if (estimates[k].iou_refined >= kFloorFallbackIou && !estimates[k].truncated) picked.push_back(k);
+  }
   std::vector<ShapeSample> samples;
   const size_t step = std::max<size_t>(1, (picked.size() + limit - 1) / limit);
   for (size_t n = 0; n < picked.size(); n += step) {
