@@ -137,15 +137,16 @@ void scale_about_camera(InitialPose& e, double s) {
   e.alternative_matched.root_position *= s;
 }
 
-// Confident frames whose body is whole in the picture, at most `limit`
-// spread over the clip, with their masks at a size the refinement can
-// afford (the frame scaled to at most 640 pixels across).
+// Confident frames whose body is whole in the picture (where fewer than
+// `enough` are confident: those whose model fits with IoU >= 0.6, as for the
+// height), at most `limit` spread over the clip, with their masks at a size
+// the refinement can afford (the frame scaled by `scale`).
 std::vector<ShapeSample> length_samples(const std::vector<InitialPose>& estimates, const MaskSource& mask_of,
-                                        double confident, double scale, size_t limit) {
+                                        double confident, size_t enough, double scale, size_t limit) {
   std::vector<size_t> picked;
   for (size_t k = 0; k < estimates.size(); ++k)
     if (estimates[k].confidence >= confident && !estimates[k].truncated) picked.push_back(k);
-  if (picked.size() < 5) {
+  if (picked.size() < enough) {
     picked.clear();
     for (size_t k = 0; k < estimates.size(); ++k)
       if (estimates[k].iou_refined >= kFloorFallbackIou && !estimates[k].truncated) picked.push_back(k);
@@ -204,14 +205,14 @@ ClipInitialPose initialise_clip(const std::vector<int>& frames, const MaskSource
   const CameraModel work_camera = camera_frame_of(work < 1.0 ? camera.scaled(work) : camera);
   const BodyShape sized = out.shape;
   for (int round = 0; lengths_wanted && round < o.length_rounds; ++round) {
-    const std::vector<ShapeSample> samples = length_samples(out.estimates, mask_of, o.confident, work, 40);
-    if (static_cast<int>(samples.size()) < o.min_length_frames) break;
+    const size_t enough = static_cast<size_t>(std::max(1, o.min_length_frames));
+    const std::vector<ShapeSample> samples = length_samples(out.estimates, mask_of, o.confident, enough, work, 40);
+    if (samples.size() < enough) break;
     out.length_frames = static_cast<int>(samples.size());
     report_progress(progress, 0.46, "limb lengths from " + std::to_string(samples.size()) + " frames");
-    // Bounds relative to the standard adult's (scaled to the height), not to
-    // the last round's, so rounds cannot wander off together.
-    const LengthRefinement r = refine_part_lengths(out.shape, samples, work_camera,
-                                                   std::max(o.lowest_length, 0.5), std::min(o.highest_length, 2.0));
+    const LengthRefinement r = refine_part_lengths(out.shape, samples, work_camera, o.lowest_length, o.highest_length);
+    // The bounds hold for the product over rounds (against the standard
+    // adult of this height), so rounds cannot wander off together.
     std::array<double, kPartCount> total{};
     bool changed = false;
     for (int i = 0; i < kPartCount; ++i) {

@@ -23,11 +23,12 @@ using MaskSource = std::function<cv::Mat(size_t)>;
 struct ClipInitialPoseOptions {
   double height = 0.0;          // person's height in metres; 0 = from the floor (calibrated camera), else 1.70
   double confident = 0.5;       // frame-confidence threshold
-  // Estimate the limbs' lengths from the confident frames' silhouettes
-  // (at least `min_length_frames` of them), then estimate again with them.
+  // Estimate the limbs' lengths from the confident frames' silhouettes (at
+  // least `min_length_frames` of them, else from the frames whose model fits
+  // with IoU >= 0.6), then estimate every frame again with them.
   bool refine_lengths = true;
   int min_length_frames = 5;
-  double lowest_length = 0.85, highest_length = 1.15;  // of the standard adult's
+  double lowest_length = 0.85, highest_length = 1.15;  // of the standard adult's (lowest <= 1 <= highest)
   int length_rounds = 1;        // estimate lengths, re-estimate poses; this many times (a second round: -1 mm)
   bool resolve_facing = true;   // choose front/back by continuity over the clip
   InitialPoseSettings settings;
