@@ -135,9 +135,13 @@ def test_kneeling_with_the_left_hand_raised(native, person, edited):
     before, after = joints(native, source), joints(native, manifest)
     i = [f["index"] for f in manifest["frames"]].index(middle)
     height = manifest["body_model"]["height"]
-    # the left hand above the head, the right knee down at the floor, the hips lower
+    # the left hand above the head; the right knee down near the floor, the body grounded where the
+    # captured one touched it (the lowest knee or ankle at the same height); the hips lower
     assert after[i, 4, 2] > after[i, 0, 2] + 0.1
-    assert after[i, 12, 2] < 0.12 and after[i, 12, 2] < before[i, 12, 2] - 0.2
+    ground = (9, 10, 12, 13)
+    assert abs(min(after[i, k, 2] for k in ground) - min(before[i, k, 2] for k in ground)) < 0.01
+    assert after[i, 12, 2] < 0.15
+    assert after[i, 12, 2] < before[i, 12, 2] - 0.2
     assert after[i, 8, 2] < before[i, 8, 2] - 0.25 * height / 1.7
     # untouched outside the edit, the video frames and masks kept (the plate still works)
     outside = [k for k, f in enumerate(manifest["frames"]) if f["index"] < a - edit["blend_frames"]]

@@ -203,7 +203,7 @@ ClipInitialPose initialise_clip(const std::vector<int>& frames, const MaskSource
   // again with them (a forearm 10 % too long pulls the matched pose off).
   const double work = std::min(1.0, 640.0 / camera.width);
   const CameraModel work_camera = camera_frame_of(work < 1.0 ? camera.scaled(work) : camera);
-  const BodyShape sized = out.shape;
+  BodyShape sized = out.shape;
   for (int round = 0; lengths_wanted && round < o.length_rounds; ++round) {
     const size_t enough = static_cast<size_t>(std::max(1, o.min_length_frames));
     const std::vector<ShapeSample> samples = length_samples(out.estimates, mask_of, o.confident, enough, work, 40);
@@ -223,6 +223,16 @@ ClipInitialPose initialise_clip(const std::vector<int>& frames, const MaskSource
     out.length_scale = total;
     out.shape = with_length_scales(sized, total);
     out.estimates = estimate_all(out.shape, 0.5, "initial pose with the person's limb lengths");
+    // Other legs stand the body differently on the floor: its size again.
+    if (o.height <= 0 && camera.source == "calibration" && out.height_source != "default") {
+      ClipInitialPose again;
+      const double s = floor_height_scale(out.estimates, out.shape, camera, o.confident, again);
+      if (again.height_source != "default") {
+        sized = sized.scaled(s);
+        out.shape = out.shape.scaled(s);
+        for (InitialPose& e : out.estimates) scale_about_camera(e, s);
+      }
+    }
   }
   if (o.resolve_facing) {
     std::vector<InitialPose*> sequence;

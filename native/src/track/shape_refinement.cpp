@@ -101,28 +101,33 @@ LengthRefinement refine_part_lengths(const BodyShape& shape, const std::vector<S
   scales.fill(1.0);
   out.iou_before = pooled_iou(shape, samples, camera);
   double best = out.iou_before;
-  // Proximal parts first (a thigh moves the whole shin), then the distal
-  // ones; coarse steps, then finer ones, so a length 15 % off is reached.
-  const Part order[] = {Part::kLeftUpperArm, Part::kLeftThigh, Part::kLeftForearm, Part::kLeftShin};
+  // One factor per limb, upper and lower segment together: where the elbow
+  // or the knee sits along the limb changes the silhouette only while it is
+  // bent, too little to split the length by (fitted apart, a side-view walk
+  // traded 9 % of thigh for 8 % of shin). Arms first, then legs; coarse
+  // steps, then finer ones, so a limb 15 % off is reached.
+  const std::array<std::array<Part, 4>, 2> limbs = {{
+      {Part::kLeftUpperArm, Part::kRightUpperArm, Part::kLeftForearm, Part::kRightForearm},
+      {Part::kLeftThigh, Part::kRightThigh, Part::kLeftShin, Part::kRightShin}}};
   for (const double step : {0.06, 0.03, 0.015}) {
     for (int round = 0; round < 2; ++round) {
       bool moved = false;
-      for (const Part p : order) {
-        const int i = index(p), twin = index(mirror_of(p));
-        const double current = scales[i];
+      for (const auto& limb : limbs) {
+        const double current = scales[index(limb[0])];
         double chosen = current;
         for (const double factor : {1.0 - step, 1.0 + step}) {
+          const double trial_scale = std::clamp(current * factor, lowest, highest);
+          if (trial_scale == current) continue;
           auto trial = scales;
-          trial[i] = trial[twin] = std::clamp(current * factor, lowest, highest);
-          if (trial[i] == current) continue;
+          for (const Part p : limb) trial[index(p)] = trial_scale;
           const double iou = pooled_iou(with_lengths(shape, trial), samples, camera);
           if (iou > best + 1e-4) {
             best = iou;
-            chosen = trial[i];
+            chosen = trial_scale;
           }
         }
         moved = moved || chosen != current;
-        scales[i] = scales[twin] = chosen;
+        for (const Part p : limb) scales[index(p)] = chosen;
       }
       if (!moved) break;
     }

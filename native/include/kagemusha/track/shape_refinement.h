@@ -35,9 +35,9 @@ struct LengthRefinement {
   std::array<double, kPartCount> length_scale{};
 };
 
-// The limbs' bone lengths, refined the same way: upper arms, forearms,
-// thighs and shins (left and right sharing one factor), each scaled between
-// `lowest` and `highest` times the input's to make the posed model's
+// The limbs' bone lengths, refined the same way: one factor for the arms
+// (upper arm and forearm, left and right) and one for the legs (thigh and
+// shin), each between `lowest` and `highest` times the input's, to make the posed model's
 // silhouettes agree best with the masks. People differ most in these (arm
 // length to stature varies by about 10 %), and a wrong length puts a hand or
 // a foot where the body is not. The samples' poses keep their joint angles;
