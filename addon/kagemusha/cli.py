@@ -499,8 +499,9 @@ def build_parser():
 
 
 def _add_track_arguments(p):
-    p.add_argument("--smoothing", type=float, default=1.0, metavar="FRAMES",
-                   help="temporal smoothing, Gaussian sigma in frames (0: off; 1: light, the default)")
+    p.add_argument("--smoothing", type=float, default=-1.0, metavar="FRAMES",
+                   help="temporal smoothing, Gaussian sigma in frames (0: off; default: a fifteenth of a "
+                        "second, 4 frames at 60 fps)")
     p.add_argument("--no-recovery", action="store_true",
                    help="do not re-initialise from confident initial poses when the track is lost")
     p.add_argument("--lost-iou", type=float, default=0.5, metavar="IOU",

@@ -345,7 +345,7 @@ void bind_track(py::module_& m) {
             python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_tracking_job(o, cb); });
         return json_to_python(r.to_json());
       },
-      py::arg("take"), py::arg("output") = "", py::arg("smoothing") = 1.0,
+      py::arg("take"), py::arg("output") = "", py::arg("smoothing") = -1.0,
       py::arg("recovery") = true, py::arg("lost_iou") = 0.5, py::arg("settings") = py::dict(),
       py::arg("work_person_size") = 320.0, py::arg("refine_widths") = true, py::arg("use_detections") = true, py::arg("progress") = nullptr,
       "Track a take from its confident initial poses; rewrites it (or writes output) and returns the summary.");

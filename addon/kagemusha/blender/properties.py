@@ -45,8 +45,9 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
                                       "needs the optional model from tools/setup_isnet.py)")),
         default="auto")
     smoothing: bpy.props.FloatProperty(
-        name="Smoothing", description="Temporal smoothing of the tracked motion, in frames (0: off)",
-        default=1.0, min=0.0, max=10.0)
+        name="Smoothing", description="Temporal smoothing of the tracked motion, Gaussian sigma in frames "
+        "(0: off; 4 is a fifteenth of a second at 60 fps, the command line's default there)",
+        default=4.0, min=0.0, max=10.0)
 
     # Motion: edits
     edit_file: bpy.props.StringProperty(

@@ -285,7 +285,7 @@ void record_results(Take& take, std::vector<FrameResult>& results, int anchor, c
 
 nlohmann::json tracking_settings(const TrackingJobOptions& o) {
   return {{"work_person_size", o.work_person_size},
-                    {"smoothing", o.smoothing},
+                    {"smoothing", o.smoothing},  // frames; negative: the default, fps / 15
                     {"recovery", o.recovery},
                     {"lost_iou", o.lost_iou},
                     {"lost_after", o.lost_after},
@@ -320,7 +320,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
   const auto t0 = Clock::now();
   Take take = read_take(o.take);
   if (take.frames.empty()) throw InputError(o.take.string() + ": the take has no frames");
-  if (o.smoothing < 0) throw InputError("smoothing must be 0 (off) or a positive number of frames");
+  if (!std::isfinite(o.smoothing)) throw InputError("smoothing must be 0 (off) or a positive number of frames");
   const int anchor = choose_anchor_or_warn(take, o.take);
   const CameraModel& camera = take.camera;
   const BodyShape shape = take.body_model ? shape_from_json(*take.body_model, "body_model") : BodyShape::standard_adult();
@@ -383,7 +383,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
   rep.seconds_track += seconds_since(tb);
   rep.detections_used = forward.detections_used + backward.detections_used;
 
-  smooth_segments(results, o.smoothing, segments);
+  smooth_segments(results, o.smoothing_frames(take.fps), segments);
   record_results(take, results, anchor, tracker, o, rep);
   nlohmann::json body = take.body_model ? *take.body_model : shape_to_json(shape);
   if (o.refine_widths && rep.width_iou_after > 0) {

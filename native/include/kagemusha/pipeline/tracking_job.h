@@ -5,6 +5,7 @@
 // agreeing with the mask the frames are marked lost and, with recovery on, the
 // tracker restarts from the next frame whose initial pose is confident. The
 // take is rewritten with per-frame poses, confidence and the marks.
+#include <algorithm>
 #include <filesystem>
 #include <vector>
 
@@ -20,7 +21,12 @@ struct TrackingJobOptions {
   std::filesystem::path output_take;   // "" = replace the input take
   TrackerSettings tracker;
   double work_person_size = 320.0;     // the person's box at the working scale, pixels
-  double smoothing = 1.0;              // temporal smoothing, Gaussian sigma in frames (0 = off)
+  // Temporal smoothing, Gaussian sigma in frames (0 = off; negative = the
+  // default, a fifteenth of a second: 4 frames at 60 fps). On the ground-truth
+  // walk 4 frames instead of 1 took 78/79 mm to 72/76 mm with the karate and
+  // the pirouettes unharmed (docs/tracking.md).
+  double smoothing = -1.0;
+  double smoothing_frames(double fps) const { return smoothing >= 0 ? smoothing : std::max(1.0, fps / 15.0); }
   bool recovery = true;                // re-initialise from confident initial poses when lost
   double lost_iou = 0.5;               // silhouette agreement below which a frame counts as bad
   int lost_after = 2;                  // consecutive bad frames before the track counts as lost
