@@ -147,7 +147,6 @@ BodyPose ekf_pass(BodyPose pose, const std::vector<Candidate>& candidates, const
   return pose;
 }
 
-
 double silhouette_iou(const BodyShape& shape, const BodyPose& pose, const CameraModel& camera, const cv::Mat& mask) {
   return mask_iou(render_model(shape, forward_kinematics(shape, pose), camera, false).mask(), mask);
 }
@@ -230,7 +229,7 @@ int resolve_facing(std::vector<InitialPose*>& estimates, const std::vector<int>&
   };
   auto available = [&](size_t i, int s) { return s == 0 || estimates[i]->has_alternative; };
   // Cost of a state: how much worse its refined pose fits the silhouette
-  // than the other state's (0.01 of IoU is one unit). The first estimate
+  // than the other state's (0.02 of IoU is one unit). The first estimate
   // was chosen by the database distance, before refinement, so the
   // alternative may fit better.
   auto fit_cost = [&](size_t i, int s) {
@@ -242,7 +241,7 @@ int resolve_facing(std::vector<InitialPose*>& estimates, const std::vector<int>&
   // Cost of turning between neighbouring estimates, in units of a quick
   // turn: 0.2 radians a frame (340 degrees a second at 30 fps, a pirouette)
   // costs 1. Half a circle between frames a tenth of a second apart costs
-  // 27 (a quarter of an IoU): it is nearly always a flip. The cap keeps a
+  // 27 (half an IoU of fit): it is nearly always a flip. The cap keeps a
   // long gap or a genuine spin from outweighing every frame's own fit.
   auto turn_cost = [&](size_t i, int a, size_t j, int b) {
     const Eigen::Vector3d fa = facing_of(i, a), fb = facing_of(j, b);
