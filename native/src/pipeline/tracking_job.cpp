@@ -83,9 +83,12 @@ class DirectionalPass {
 
   int detections_used = 0;
 
-  void start(size_t i, const TrackerFrame& frame, const BodyPose& camera_pose) {
+  // `continuing`: the segment this start carries on (the backward pass from
+  // the anchor continues the forward pass's first segment through the anchor),
+  // or -1 for a new one.
+  void start(size_t i, const TrackerFrame& frame, const BodyPose& camera_pose, int continuing = -1) {
     tracker_.reset(frame, camera_pose);
-    segment_ = segments_++;
+    segment_ = continuing >= 0 ? continuing : segments_++;
     FrameResult& r = results_[i];
     r.pose = camera_pose;
     r.iou = tracker_.silhouette_iou(camera_pose, frame);
@@ -182,7 +185,7 @@ class DirectionalPass {
   bool started_ = false;
 };
 
-// Smooth each segment's poses on their own: a restart is a cut.
+// Smooth each segment's poses on their own, in frame order: a restart is a cut.
 void smooth_segments(std::vector<FrameResult>& results, double sigma, int segments) {
   for (int s = 0; s < segments; ++s) {
     std::vector<size_t> members;
@@ -371,9 +374,12 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
   const auto tb = Clock::now();
   DirectionalPass backward(tracker, o, take, camera, shape, results, segments);
   if (!before.empty()) {
-    // The anchor opens both passes; its own result stays the forward one's.
+    // The anchor opens both passes; its own result stays the forward one's,
+    // and the two halves are one segment, smoothed as one track through it
+    // (smoothed apart, they met with a jump at the anchor: the physics replay
+    // of the test walk then started with the body thrown at 3 m/s).
     const FrameResult anchor_result = results[static_cast<size_t>(anchor)];
-    backward.start(static_cast<size_t>(anchor), anchor_prepared, anchor_pose);
+    backward.start(static_cast<size_t>(anchor), anchor_prepared, anchor_pose, anchor_result.segment);
     results[static_cast<size_t>(anchor)] = anchor_result;
     for (int i = anchor - 1; i >= 0; --i) {
       report_progress(progress, 0.9, "tracking backwards, frame " + std::to_string(take.frames[static_cast<size_t>(i)].index));
