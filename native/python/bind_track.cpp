@@ -160,6 +160,31 @@ py::dict mesh_dict(const BodyMesh& mesh) {
   return d;
 }
 
+// A shape refinement (widths or lengths) of world-frame poses and their
+// masks, without the GIL; `scale` names the refinement's per-part factors.
+template <typename Refinement, typename Refine>
+py::dict refine_shape(const py::object& shape, const std::vector<py::object>& poses, const std::vector<ImageArray>& masks,
+                      const CameraModel& camera, const char* scale_key,
+                      std::array<double, kPartCount> Refinement::*scale, Refine refine) {
+  if (poses.size() != masks.size()) throw py::value_error("one mask per pose");
+  std::vector<ShapeSample> samples;
+  for (size_t i = 0; i < poses.size(); ++i)
+    samples.push_back({pose_world_to_camera(pose_from_json(python_to_json(poses[i]), "pose"), camera),
+                       python::array_to_mat(masks[i])});
+  const BodyShape base = python::shape_arg(shape);
+  Refinement r;
+  {
+    py::gil_scoped_release release;
+    r = refine(base, samples, camera_frame_of(camera));
+  }
+  py::dict d;
+  d["shape"] = json_to_python(shape_to_json(r.shape));
+  d["iou_before"] = r.iou_before;
+  d["iou_after"] = r.iou_after;
+  d[scale_key] = std::vector<double>((r.*scale).begin(), (r.*scale).end());
+  return d;
+}
+
 }  // namespace
 
 void bind_track(py::module_& m) {
@@ -219,23 +244,10 @@ void bind_track(py::module_& m) {
       "refine_part_widths",
       [](const py::object& shape, const std::vector<py::object>& poses, const std::vector<ImageArray>& masks,
          const CameraModel& camera) {
-        if (poses.size() != masks.size()) throw py::value_error("one mask per pose");
-        std::vector<ShapeSample> samples;
-        for (size_t i = 0; i < poses.size(); ++i)
-          samples.push_back({pose_world_to_camera(pose_from_json(python_to_json(poses[i]), "pose"), camera),
-                             python::array_to_mat(masks[i])});
-        const BodyShape base = python::shape_arg(shape);
-        WidthRefinement w;
-        {
-          py::gil_scoped_release release;
-          w = refine_part_widths(base, samples, camera_frame_of(camera));
-        }
-        py::dict d;
-        d["shape"] = json_to_python(shape_to_json(w.shape));
-        d["iou_before"] = w.iou_before;
-        d["iou_after"] = w.iou_after;
-        d["width_scale"] = std::vector<double>(w.width_scale.begin(), w.width_scale.end());
-        return d;
+        return refine_shape(shape, poses, masks, camera, "width_scale", &WidthRefinement::width_scale,
+                            [](const BodyShape& b, const std::vector<ShapeSample>& s, const CameraModel& c) {
+                              return refine_part_widths(b, s, c);
+                            });
       },
       py::arg("shape"), py::arg("poses"), py::arg("masks"), py::arg("camera"),
       "Scale the parts' cross-sections so the model's silhouettes (world-frame poses) fit the masks.");
@@ -243,23 +255,10 @@ void bind_track(py::module_& m) {
       "refine_part_lengths",
       [](const py::object& shape, const std::vector<py::object>& poses, const std::vector<ImageArray>& masks,
          const CameraModel& camera) {
-        if (poses.size() != masks.size()) throw py::value_error("one mask per pose");
-        std::vector<ShapeSample> samples;
-        for (size_t i = 0; i < poses.size(); ++i)
-          samples.push_back({pose_world_to_camera(pose_from_json(python_to_json(poses[i]), "pose"), camera),
-                             python::array_to_mat(masks[i])});
-        const BodyShape base = python::shape_arg(shape);
-        LengthRefinement r;
-        {
-          py::gil_scoped_release release;
-          r = refine_part_lengths(base, samples, camera_frame_of(camera));
-        }
-        py::dict d;
-        d["shape"] = json_to_python(shape_to_json(r.shape));
-        d["iou_before"] = r.iou_before;
-        d["iou_after"] = r.iou_after;
-        d["length_scale"] = std::vector<double>(r.length_scale.begin(), r.length_scale.end());
-        return d;
+        return refine_shape(shape, poses, masks, camera, "length_scale", &LengthRefinement::length_scale,
+                            [](const BodyShape& b, const std::vector<ShapeSample>& s, const CameraModel& c) {
+                              return refine_part_lengths(b, s, c);
+                            });
       },
       py::arg("shape"), py::arg("poses"), py::arg("masks"), py::arg("camera"),
       "Scale the limbs' bone lengths so the model's silhouettes (world-frame poses) fit the masks.");
