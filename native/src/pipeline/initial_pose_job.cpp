@@ -94,6 +94,12 @@ double densest_cluster_median(const std::vector<double>& values, double relative
   return median(best);
 }
 
+// 0 (estimate it) or a plausible adult height in metres.
+void check_height(double height) {
+  if (height != 0.0 && !(height > 0.5 && height < 2.6))
+    throw InputError("height " + std::to_string(height) + " m is not a plausible adult height (give metres, e.g. 1.75)");
+}
+
 // The height scale (of `start`) that stands the placed bodies on the floor of
 // a calibrated camera; 1 and a warning when it cannot be told.
 double floor_height_scale(const std::vector<InitialPose>& estimates, const BodyShape& start, const CameraModel& camera,
@@ -120,13 +126,6 @@ double floor_height_scale(const std::vector<InitialPose>& estimates, const BodyS
   out.height_source = "default";
   out.warnings.push_back("initial pose: could not estimate the person's height from the floor; using 1.70 m");
   return 1.0;
-}
-
-BodyShape with_length_scales(const BodyShape& base, const std::array<double, kPartCount>& scale) {
-  BodyShape s = base;
-  for (int i = 0; i < kPartCount; ++i) s.parts[i].length *= scale[i];
-  s.attach_joints_to_bones();
-  return s;
 }
 
 void scale_about_camera(InitialPose& e, double s) {
@@ -171,8 +170,7 @@ std::vector<ShapeSample> length_samples(const std::vector<InitialPose>& estimate
 ClipInitialPose initialise_clip(const std::vector<int>& frames, const MaskSource& mask_of, const CameraModel& camera,
                                 const SilhouetteDatabase& db, const ClipInitialPoseOptions& o,
                                 const ProgressCallback& progress) {
-  if (o.height != 0.0 && !(o.height > 0.5 && o.height < 2.6))
-    throw InputError("height " + std::to_string(o.height) + " m is not a plausible adult height (give metres, e.g. 1.75)");
+  check_height(o.height);
   if (frames.empty()) throw InputError("initial pose: no frame to estimate");
   ClipInitialPose out;
   const BodyShape start = BodyShape::standard_adult(o.height > 0 ? o.height : 1.70);
@@ -250,8 +248,7 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
   Take take = read_take(o.take);
   const CameraModel& camera = take.camera;
   if (o.stride < 1) throw InputError("stride must be at least 1");
-  if (o.height != 0.0 && !(o.height > 0.5 && o.height < 2.6))
-    throw InputError("height " + std::to_string(o.height) + " m is not a plausible adult height (give metres, e.g. 1.75)");
+  check_height(o.height);
   const SilhouetteDatabase db = load_or_build_database(o.database, progress);
 
   std::vector<size_t> todo;
@@ -286,30 +283,25 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
     ms_match.push_back(e.seconds_match * 1000);
     ms_ekf.push_back(e.seconds_ekf * 1000);
   }
-  struct Estimate {
-    size_t frame;
-    InitialPose& pose;
-  };
-  std::vector<Estimate> estimates;
-  for (size_t k = 0; k < chosen.size(); ++k) estimates.push_back({chosen[k], result.estimates[k]});
 
   double best = -1.0;
-  for (Estimate& e : estimates) {
-    TakeFrame& frame = take.frames[e.frame];
-    frame.pose = pose_record(e.pose, pose_camera_to_world(e.pose.refined, camera), e.pose.confidence);
+  for (size_t k = 0; k < chosen.size(); ++k) {
+    const InitialPose& e = result.estimates[k];
+    TakeFrame& frame = take.frames[chosen[k]];
+    frame.pose = pose_record(e, pose_camera_to_world(e.refined, camera), e.confidence);
     remove_flag(frame.quality, "init_confident");
-    if (e.pose.confidence >= o.confident) {
+    if (e.confidence >= o.confident) {
       add_flag(frame.quality, "init_confident");
       rep.confident_frames.push_back(frame.index);
     }
-    if (e.pose.confidence > best) {
-      best = e.pose.confidence;
+    if (e.confidence > best) {
+      best = e.confidence;
       rep.best_frame = frame.index;
     }
   }
   if (rep.confident_frames.empty())
     take.warnings.push_back("initial pose: no frame matched the silhouette database confidently; pose a frame by hand in Blender (Kagemusha > Initial pose)");
-  rep.frames = static_cast<int>(estimates.size());
+  rep.frames = static_cast<int>(result.estimates.size());
   rep.median_ms_match = median(ms_match);
   rep.median_ms_ekf = median(ms_ekf);
   take.body_model = shape_to_json(shape);

@@ -46,13 +46,6 @@ double pooled_iou(const BodyShape& shape, const std::vector<ShapeSample>& sample
   return uni > 0 ? inter / uni : 0.0;
 }
 
-BodyShape with_lengths(const BodyShape& base, const std::array<double, kPartCount>& scale) {
-  BodyShape s = base;
-  for (int i = 0; i < kPartCount; ++i) s.parts[i].length *= scale[i];
-  s.attach_joints_to_bones();
-  return s;
-}
-
 }  // namespace
 
 WidthRefinement refine_part_widths(const BodyShape& shape, const std::vector<ShapeSample>& samples,
@@ -92,6 +85,13 @@ WidthRefinement refine_part_widths(const BodyShape& shape, const std::vector<Sha
   return out;
 }
 
+BodyShape with_length_scales(const BodyShape& base, const std::array<double, kPartCount>& scale) {
+  BodyShape s = base;
+  for (int i = 0; i < kPartCount; ++i) s.parts[i].length *= scale[i];
+  s.attach_joints_to_bones();
+  return s;
+}
+
 LengthRefinement refine_part_lengths(const BodyShape& shape, const std::vector<ShapeSample>& samples,
                                      const CameraModel& camera, double lowest, double highest) {
   if (samples.empty()) throw InputError("length refinement needs at least one frame");
@@ -120,7 +120,7 @@ LengthRefinement refine_part_lengths(const BodyShape& shape, const std::vector<S
           if (trial_scale == current) continue;
           auto trial = scales;
           for (const Part p : limb) trial[index(p)] = trial_scale;
-          const double iou = pooled_iou(with_lengths(shape, trial), samples, camera);
+          const double iou = pooled_iou(with_length_scales(shape, trial), samples, camera);
           if (iou > best + 1e-4) {
             best = iou;
             chosen = trial_scale;
@@ -133,7 +133,7 @@ LengthRefinement refine_part_lengths(const BodyShape& shape, const std::vector<S
     }
   }
   out.length_scale = scales;
-  out.shape = with_lengths(shape, scales);
+  out.shape = with_length_scales(shape, scales);
   out.iou_after = best;
   return out;
 }

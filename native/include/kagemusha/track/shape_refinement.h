@@ -42,6 +42,10 @@ struct LengthRefinement {
 // length to stature varies by about 10 %), and a wrong length puts a hand or
 // a foot where the body is not. The samples' poses keep their joint angles;
 // a sample whose silhouette touches the camera's edge should be left out.
+// `base` with each part's bone length times its factor, the joints that
+// hang from the bones moved with them.
+BodyShape with_length_scales(const BodyShape& base, const std::array<double, kPartCount>& scale);
+
 LengthRefinement refine_part_lengths(const BodyShape& shape, const std::vector<ShapeSample>& samples,
                                      const CameraModel& camera, double lowest = 0.8, double highest = 1.2);
 
