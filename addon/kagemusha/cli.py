@@ -292,6 +292,7 @@ def _initial_pose_summary(manifest, flagged):
     body = manifest.get("body_model") or {}
     return {"confident_frames": flagged.get("init_confident", []), "manual_frames": flagged.get("init_manual", []),
             "best_frame": stage["summary"].get("best_frame"), "height": body.get("height"),
+            "stature": body.get("stature"),
             "height_source": body.get("height_source"), "limb_length_scale": stage["summary"].get("length_scale"),
             "facing_swaps": stage["summary"].get("facing_swaps")}
 

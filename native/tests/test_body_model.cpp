@@ -47,6 +47,32 @@ TEST(BodyModel, StandardAdultStandsAtItsHeight) {
   EXPECT_THROW(BodyShape::standard_adult(0.2), InputError);
 }
 
+// Crown above the left ankle, standing at rest.
+double crown_over_ankle(const BodyShape& s) {
+  const Kinematics kin = forward_kinematics(s, BodyPose{});
+  return kin.parts[index(Part::kHead)].end.y() + s.parts[index(Part::kHead)].cap_end -
+         kin.parts[index(Part::kLeftFoot)].joint.y();
+}
+
+TEST(BodyModel, StatureFollowsTheLegsAndTorsoNotTheArms) {
+  const BodyShape standard = BodyShape::standard_adult(1.80);
+  EXPECT_DOUBLE_EQ(standard.stature(), 1.80);
+  // The person's legs 8 % shorter and arms 6 % longer than the standard
+  // adult's (as the clip stage fits them), the torso 2 cm longer.
+  BodyShape person = standard;
+  for (Part p : {Part::kLeftThigh, Part::kRightThigh, Part::kLeftShin, Part::kRightShin})
+    person.parts[index(p)].length *= 0.92;
+  for (Part p : {Part::kLeftUpperArm, Part::kRightUpperArm, Part::kLeftForearm, Part::kRightForearm})
+    person.parts[index(p)].length *= 1.06;
+  person.parts[index(Part::kTorso)].length += 0.02;
+  person.attach_joints_to_bones();
+  // The body stands as much lower as stature() says (height keeps the scale).
+  EXPECT_NEAR(person.stature() - standard.stature(), crown_over_ankle(person) - crown_over_ankle(standard), 1e-9);
+  EXPECT_NEAR(person.stature(), 1.80 - 0.08 * (0.245 + 0.235) * 1.80 + 0.02, 1e-9);  // the arms add nothing
+  EXPECT_DOUBLE_EQ(person.height, 1.80);
+  EXPECT_NEAR(shape_to_json(person)["stature"].get<double>(), person.stature(), 1e-12);
+}
+
 TEST(BodyModel, PointJacobianMatchesFiniteDifferences) {
   std::mt19937 rng(7);
   const BodyShape shape = BodyShape::standard_adult();

@@ -144,6 +144,14 @@ void BodyShape::attach_joints_to_bones() {
   }
 }
 
+double BodyShape::stature() const {
+  const BodyShape standard = standard_adult(height);
+  double s = height;
+  for (Part p : {Part::kTorso, Part::kHead, Part::kLeftThigh, Part::kLeftShin})
+    s += parts[index(p)].length - standard.parts[index(p)].length;
+  return s;
+}
+
 BodyShape BodyShape::scaled(double factor) const {
   BodyShape s = *this;
   s.height *= factor;

@@ -55,7 +55,9 @@ nlohmann::json shape_to_json(const BodyShape& shape) {
     parts[part_name(static_cast<Part>(i))] = {
         {"length", p.length}, {"radius_x", p.radius_x}, {"radius_z", p.radius_z}, {"taper", p.taper}};
   }
-  return {{"height", shape.height}, {"parts", parts}};
+  // `stature` is for reading only (the person's height with their limbs);
+  // `height` and the parts rebuild the form.
+  return {{"height", shape.height}, {"stature", shape.stature()}, {"parts", parts}};
 }
 
 BodyShape shape_from_json(const nlohmann::json& j, const std::string& origin) {

@@ -63,6 +63,9 @@ struct PartShape {
 
 // The person's form: part solids and where each joint sits on its parent.
 struct BodyShape {
+  // The standard adult's stature this form was scaled from: it sets the
+  // proportions not estimated (hips, shoulders, widths before refinement).
+  // Once the limbs' lengths are the person's, stature() is their height.
   double height = 1.70;
   std::array<PartShape, kPartCount> parts{};
   // Joint position in the parent's frame (the torso's entry is unused).
@@ -80,6 +83,10 @@ struct BodyShape {
   // Scale every length by `factor` (keeps proportions).
   BodyShape scaled(double factor) const;
   void validate() const;  // throws InputError on non-positive dimensions
+  // Standing height of this form (metres): `height` plus how much longer
+  // than the standard adult's of that height its torso, head and left leg
+  // (thigh + shin) are. Equals `height` for an unmodified standard adult.
+  double stature() const;
 };
 
 // Pose parameters. All rotations are rotation vectors (axis * angle).
