@@ -145,10 +145,12 @@ void BodyShape::attach_joints_to_bones() {
 }
 
 double BodyShape::stature() const {
-  const BodyShape standard = standard_adult(height);
+  // The standard adult's lengths are fractions of its height: those of a
+  // 1 m one, scaled (so any height works, even one standard_adult refuses).
+  static const BodyShape unit = standard_adult(1.0);
   double s = height;
   for (Part p : {Part::kTorso, Part::kHead, Part::kLeftThigh, Part::kLeftShin})
-    s += parts[index(p)].length - standard.parts[index(p)].length;
+    s += parts[index(p)].length - unit.parts[index(p)].length * height;
   return s;
 }
 
