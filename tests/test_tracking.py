@@ -37,15 +37,20 @@ def captured(captured_walk):
     return captured_walk
 
 
-def mpjpe_per_frame(native, manifest, clip_dir):
+def mpjpe_by_frame(native, manifest, clip_dir):
+    """{frame index: MPJPE mm} over the frames with a pose."""
     truth = json.load(open(os.path.join(clip_dir, "joints3d.json")))
     doc = export.joints_document(native, manifest)
-    errors = []
+    errors = {}
     for index, joints in zip(doc["frame_indices"], doc["frames"]):
         if joints is not None:
             t = evaluation.select_joints(truth["frames"][index], truth["joints"], doc["joints"])
-            errors.append(evaluation.aligned_joint_errors(np.array(joints), t).mean() * 1000)
-    return np.array(errors)
+            errors[index] = evaluation.aligned_joint_errors(np.array(joints), t).mean() * 1000
+    return errors
+
+
+def mpjpe_per_frame(native, manifest, clip_dir):
+    return np.array(list(mpjpe_by_frame(native, manifest, clip_dir).values()))
 
 
 def test_capture_tracks_every_frame_and_reports_it(native, captured, clip):
@@ -125,6 +130,37 @@ def test_tracking_carries_the_pose_over_sudden_changes(native, captured, tmp_pat
     unflagged = _with_blank_frames(take, str(tmp_path / "gone"), blank, "no_person")
     report = native.track_take(unflagged, output=str(tmp_path / "gone_tracked"), recovery=False)
     assert set(blank) <= set(report["lost_frames"]), report["lost_frames"]
+
+
+def test_a_lost_track_restarts_on_an_unconfident_pose_that_fits(native, captured, clip, tmp_path):
+    """Clips the database covers poorly have few confident initial poses; a lost track then
+    restarts on any frame's initial pose that fits the silhouette (IoU >= lost_iou and better
+    than the lost track), instead of staying lost to the end. Here: only the anchor is left
+    confident and the person is gone for two frames."""
+    take, _ = captured
+    anchor = native.track_take(take, output=str(tmp_path / "plain"), recovery=False)["anchor_frame"]
+    blank = [anchor + 10, anchor + 11] if anchor + 25 < 60 else [anchor - 25, anchor - 24]
+    gone = _with_blank_frames(take, str(tmp_path / "gone"), blank, "no_person")
+    manifest_path = os.path.join(gone, "take.json")
+    manifest = json.load(open(manifest_path))
+    for f in manifest["frames"]:
+        if f["index"] != anchor:
+            f["quality"]["flags"] = [x for x in f["quality"]["flags"] if x != "init_confident"]
+    json.dump(manifest, open(manifest_path, "w"), indent=1)
+    stuck = native.track_take(gone, output=str(tmp_path / "stuck"), recovery=False)
+    report = native.track_take(gone, output=str(tmp_path / "recovered"))
+    beyond = [i for i in stuck["lost_frames"] if i not in blank]
+    assert len(beyond) >= 10, stuck["lost_frames"]  # without recovery it stays lost past the gap
+    assert report["reinitialised_frames"], report
+    assert set(report["lost_frames"]) < set(stuck["lost_frames"]), (report["lost_frames"], stuck["lost_frames"])
+    assert len(report["lost_frames"]) <= len(blank) + 3, report["lost_frames"]
+    # The restarted frames follow the person as well as the plain track does there.
+    errors = mpjpe_by_frame(native, native.read_take(str(tmp_path / "recovered")), clip)
+    plain = mpjpe_by_frame(native, native.read_take(str(tmp_path / "plain")), clip)
+    after = [i for i in errors if i in plain and (i > max(blank) if blank[0] > anchor else i < min(blank))]
+    assert len(after) >= 10
+    assert np.median([errors[i] for i in after]) < np.median([plain[i] for i in after]) + 60, (
+        np.median([errors[i] for i in after]), np.median([plain[i] for i in after]))
 
 
 def test_capture_errors_are_clear_and_leave_nothing(native, tmp_path):

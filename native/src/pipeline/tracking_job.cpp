@@ -93,6 +93,7 @@ class DirectionalPass {
     r.pose = camera_pose;
     r.iou = tracker_.silhouette_iou(camera_pose, frame);
     r.segment = segment_;
+    last_iou_ = r.iou;
     bad_ = 0;
     disagreeing_ = 0;
     steady_ = 0;
@@ -114,11 +115,12 @@ class DirectionalPass {
       // No person here: nothing to follow; the track must restart after it.
       r.lost = started_;
       lost_ = started_;
+      last_iou_ = 0.0;  // the track has nothing to agree with here
       if (started_ && try_restart(i, frame)) return;
       if (started_ && !frame.mask.empty()) tracker_.reset(frame, tracker_.pose());
       return;
     }
-    if (lost_ && try_restart(i, frame)) return;
+    if (lost_ && try_restart(i, frame, last_iou_)) return;
     // The frame's own initial pose, if any, keeps the track from drifting.
     std::optional<BodyPose> detection;
     double confidence = 0.0;
@@ -133,6 +135,7 @@ class DirectionalPass {
     r.pose = s.pose;
     r.iou = s.iou;
     r.segment = segment_;
+    last_iou_ = s.iou;
     bad_ = s.iou < o_.lost_iou ? bad_ + 1 : 0;
     // Confident initial poses that keep disagreeing with the track (beyond
     // the gate) mean the track has gone wrong in what the silhouette cannot
@@ -155,14 +158,24 @@ class DirectionalPass {
       return;
     }
     r.lost = lost_;
-    if (lost_) try_restart(i, frame);
+    if (lost_) try_restart(i, frame, s.iou);
   }
 
  private:
-  bool try_restart(size_t i, const TrackerFrame& frame) {
-    if (!o_.recovery || !usable_initial_pose(take_.frames[i]) || frame.mask.empty()) return false;
-    const BodyPose world = pose_from_json(*initial_record(take_.frames[i]), "initial pose");
-    start(i, frame, pose_world_to_camera(world, camera_));
+  // Restart a lost track on this frame's initial pose: a confident one, or
+  // (clips whose poses the database covers poorly may have none for a long
+  // while) any that fits the silhouette clearly better than the lost track
+  // did (`track_iou`) and well enough not to be lost itself.
+  bool try_restart(size_t i, const TrackerFrame& frame, double track_iou = 0.0) {
+    if (!o_.recovery || frame.mask.empty()) return false;
+    const nlohmann::json* record = initial_record(take_.frames[i]);
+    if (!record) return false;
+    const BodyPose camera_pose = pose_world_to_camera(pose_from_json(*record, "initial pose"), camera_);
+    if (!usable_initial_pose(take_.frames[i])) {
+      const double fit = tracker_.silhouette_iou(camera_pose, frame);
+      if (fit < o_.lost_iou || fit < track_iou + kBetterFit) return false;
+    }
+    start(i, frame, camera_pose);
     results_[i].reinitialised = true;
     return true;
   }
@@ -181,6 +194,8 @@ class DirectionalPass {
   std::optional<BodyPose> previous_detection_;
   static constexpr double kSteady = 0.12;  // metres between consecutive frames' articulations
   static constexpr int kOutvote = 8;       // frames of steady disagreement before a restart
+  static constexpr double kBetterFit = 0.1;  // IoU by which an unconfident initial pose must beat a lost track
+  double last_iou_ = 0.0;                  // the track's silhouette agreement on the last frame
   bool lost_ = false;
   bool started_ = false;
 };
