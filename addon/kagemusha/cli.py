@@ -504,9 +504,11 @@ def _add_track_arguments(p):
                    help="temporal smoothing, Gaussian sigma in frames (0: off; default: a fifteenth of a "
                         "second, 4 frames at 60 fps)")
     p.add_argument("--no-recovery", action="store_true",
-                   help="do not re-initialise from confident initial poses when the track is lost")
+                   help="do not re-initialise a lost track (by default it restarts on a confident initial "
+                        "pose, or on any that fits the mask clearly better than the lost track)")
     p.add_argument("--lost-iou", type=float, default=0.5, metavar="IOU",
-                   help="silhouette agreement below which the track counts as lost (default 0.5)")
+                   help="silhouette agreement below which the track counts as lost, and the least an "
+                        "unconfident initial pose must reach to restart it (default 0.5)")
     p.add_argument("--no-silhouette", action="store_true", help="brightness only, without the mask term (drifts)")
 
 
