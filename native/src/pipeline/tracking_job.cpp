@@ -120,7 +120,7 @@ class DirectionalPass {
       if (started_ && !frame.mask.empty()) tracker_.reset(frame, tracker_.pose());
       return;
     }
-    if (lost_ && try_restart(i, frame, last_iou_)) return;
+    if (lost_ && try_restart(i, frame)) return;
     // The frame's own initial pose, if any, keeps the track from drifting.
     std::optional<BodyPose> detection;
     double confidence = 0.0;
@@ -158,22 +158,22 @@ class DirectionalPass {
       return;
     }
     r.lost = lost_;
-    if (lost_) try_restart(i, frame, s.iou);
+    if (lost_) try_restart(i, frame);
   }
 
  private:
   // Restart a lost track on this frame's initial pose: a confident one, or
   // (clips whose poses the database covers poorly may have none for a long
   // while) any that fits the silhouette clearly better than the lost track
-  // did (`track_iou`) and well enough not to be lost itself.
-  bool try_restart(size_t i, const TrackerFrame& frame, double track_iou = 0.0) {
+  // did on its last frame (`last_iou_`) and well enough not to be lost itself.
+  bool try_restart(size_t i, const TrackerFrame& frame) {
     if (!o_.recovery || frame.mask.empty()) return false;
     const nlohmann::json* record = initial_record(take_.frames[i]);
     if (!record) return false;
     const BodyPose camera_pose = pose_world_to_camera(pose_from_json(*record, "initial pose"), camera_);
     if (!usable_initial_pose(take_.frames[i])) {
       const double fit = tracker_.silhouette_iou(camera_pose, frame);
-      if (fit < o_.lost_iou || fit < track_iou + kBetterFit) return false;
+      if (fit < o_.lost_iou || fit < last_iou_ + kBetterFit) return false;
     }
     start(i, frame, camera_pose);
     results_[i].reinitialised = true;
