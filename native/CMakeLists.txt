@@ -36,6 +36,7 @@ add_library(kagemusha_core STATIC
   src/pipeline/tracking_job.cpp
   src/pipeline/texture_job.cpp
   src/track/flow_tracker.cpp
+  src/track/pose_prior.cpp
   src/track/shape_refinement.cpp
   src/texture/texture_atlas.cpp
   src/model/body_model.cpp

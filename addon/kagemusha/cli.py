@@ -117,6 +117,8 @@ def _tracker_settings(args):
     settings = {}
     if getattr(args, "no_silhouette", False):
         settings["use_silhouette"] = False
+    if getattr(args, "pose_prior", 0.0):
+        settings["pose_prior_weight"] = args.pose_prior
     return settings
 
 
@@ -510,6 +512,10 @@ def _add_track_arguments(p):
                    help="silhouette agreement below which the track counts as lost, and the least an "
                         "unconfident initial pose must reach to restart it (default 0.5)")
     p.add_argument("--no-silhouette", action="store_true", help="brightness only, without the mask term (drifts)")
+    p.add_argument("--pose-prior", type=float, default=0.0, metavar="WEIGHT",
+                   help="draw the joint angles one view leaves open towards those of everyday motion capture "
+                        "(a learned prior; 10 is a good weight; default 0: off). Helps walking, hurts fast "
+                        "unusual motion (dance, martial arts): see docs/tracking.md")
 
 
 def main(argv):

@@ -20,6 +20,7 @@
 #include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/mesh_io.h"
 #include "kagemusha/track/flow_tracker.h"
+#include "kagemusha/track/pose_prior.h"
 #include "kagemusha/track/shape_refinement.h"
 
 namespace py = pybind11;
@@ -49,6 +50,7 @@ TrackerSettings tracker_settings(const py::dict& d) {
     if (k == "pyramid_levels") s.pyramid_levels = value.cast<int>();
     else if (k == "iterations_per_level") s.iterations_per_level = value.cast<int>();
     else if (k == "use_silhouette") s.use_silhouette = value.cast<bool>();
+    else if (k == "pose_prior_weight") s.pose_prior_weight = value.cast<double>();
     else if (k == "limb_search") s.limb_search = value.cast<bool>();
     else if (k == "reselect_outline") s.reselect_outline = value.cast<bool>();
     else if (k == "silhouette_reach") s.silhouette_reach = value.cast<double>();
@@ -226,6 +228,12 @@ void bind_track(py::module_& m) {
       py::arg("iterations") = 40,
       "Body-model pose whose 14 CMU joints fit the given ones (shape: None = scaled to them). weights: 14 "
       "per-joint weights; extra: [{'part', 'local' [3] in the part's frame, 'target' [3], 'weight'}].");
+  m.def(
+      "pose_prior_cost",
+      [](const py::object& pose) { return pose_prior_term(pose_from_json(python_to_json(pose), "pose"), false).cost; },
+      py::arg("pose"),
+      "The learned joint-angle prior's cost of a pose (-log density, 0 at the most probable pose; see "
+      "tools/build_pose_prior.py).");
   m.def(
       "pose_limit_violation",
       [](const py::object& pose) { return limit_violation(pose_from_json(python_to_json(pose), "pose")); },

@@ -12,6 +12,7 @@
 #include "kagemusha/model/joint_fit.h"
 #include "kagemusha/model/rasterizer.h"
 #include "kagemusha/track/flow_tracker.h"
+#include "kagemusha/track/pose_prior.h"
 #include "kagemusha/track/shape_refinement.h"
 #include "kagemusha/util/errors.h"
 
@@ -147,6 +148,41 @@ TEST(FlowTracker, RejectsFramesItDidNotPrepare) {
   cv::Mat wrong(100, 100, CV_8U, cv::Scalar(0));
   EXPECT_THROW(tracker.reset(TrackerFrame{wrong, {}}, standing()), InputError);
   EXPECT_THROW(FlowTracker(shape, test_camera(), 1.5), InputError);
+}
+
+TEST(PosePrior, GradientMatchesFiniteDifferences) {
+  BodyPose pose = standing();
+  pose.joint_rotation[index(Part::kLeftThigh)] = Eigen::Vector3d(-0.6, 0.1, 0.2);
+  pose.joint_rotation[index(Part::kRightShin)] = Eigen::Vector3d(0.9, 0.0, 0.0);
+  pose.joint_rotation[index(Part::kHead)] = Eigen::Vector3d(0.2, -0.3, 0.05);
+  const PosePriorTerm term = pose_prior_term(pose);
+  const Eigen::VectorXd v = pose_to_vector(pose);
+  int checked = 0;
+  for (int i = 6; i < kPoseParameterCount; ++i) {
+    Eigen::VectorXd up = v, down = v;
+    up[i] += 1e-6;
+    down[i] -= 1e-6;
+    const double numeric =
+        (pose_prior_term(pose_from_vector(up), false).cost - pose_prior_term(pose_from_vector(down), false).cost) / 2e-6;
+    EXPECT_NEAR(term.gradient[i], numeric, 1e-4 * std::max(1.0, std::abs(numeric))) << "parameter " << i;
+    checked += term.gradient[i] != 0.0;
+  }
+  EXPECT_EQ(checked, pose_prior_dimensions());
+  EXPECT_EQ(pose_prior_dimensions(), 19);
+}
+
+TEST(PosePrior, PrefersPosesPeopleTake) {
+  // Standing with the elbows a little bent against the same body with its
+  // thighs thrown out sideways and its upper arms twisted a half turn: both
+  // within the joint limits, only one of them common.
+  const BodyPose usual = standing();
+  BodyPose odd = usual;
+  odd.joint_rotation[index(Part::kLeftThigh)] = Eigen::Vector3d(0.3, 0.0, 1.0);
+  odd.joint_rotation[index(Part::kRightThigh)] = Eigen::Vector3d(0.3, 0.0, -1.0);
+  odd.joint_rotation[index(Part::kLeftUpperArm)] = Eigen::Vector3d(0.0, 1.5, 0.4);
+  const double usual_cost = pose_prior_term(usual, false).cost, odd_cost = pose_prior_term(odd, false).cost;
+  EXPECT_LT(usual_cost, 50.0);  // everyday motion: 35-45 (pose_prior.h)
+  EXPECT_GT(odd_cost, usual_cost + 20.0);
 }
 
 TEST(PoseSmoothing, KeepsConstantTracksAndDampsJitter) {

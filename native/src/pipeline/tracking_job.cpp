@@ -308,6 +308,7 @@ nlohmann::json tracking_settings(const TrackingJobOptions& o) {
                     {"lost_iou", o.lost_iou},
                     {"lost_after", o.lost_after},
                     {"silhouette_term", o.tracker.use_silhouette},
+                    {"pose_prior_weight", o.tracker.pose_prior_weight},
                     {"refine_widths", o.refine_widths},
                     {"use_detections", o.use_detections},
                     {"pyramid_levels", o.tracker.pyramid_levels},

@@ -1,4 +1,5 @@
 #include "kagemusha/track/flow_tracker.h"
+#include "kagemusha/track/pose_prior.h"
 
 #include <algorithm>
 #include <cmath>
@@ -334,6 +335,7 @@ class FrameObjective {
     add_flow(kin, level, acc);
     add_detection(kin, acc);
     if (silhouette_) add_silhouette(kin, acc);
+    if (cfg_.pose_prior_weight > 0) add_pose_prior(pose, acc);
     return acc.cost;
   }
 
@@ -370,6 +372,15 @@ class FrameObjective {
   }
 
   // The detection: 14 joints minus the hips' midpoint, each axis one row.
+  // The angles one view leaves open, drawn towards those people take.
+  void add_pose_prior(const BodyPose& pose, Accumulator& acc) const {
+    const PosePriorTerm term = pose_prior_term(pose, acc.ne != nullptr);
+    acc.cost += cfg_.pose_prior_weight * term.cost;
+    if (!acc.ne) return;
+    acc.ne->H += cfg_.pose_prior_weight * term.hessian;
+    acc.ne->g += cfg_.pose_prior_weight * term.gradient;
+  }
+
   void add_detection(const Kinematics& kin, Accumulator& acc) {
     if (detected_.empty()) return;
     const std::vector<Eigen::Vector3d> joints = cmu_joints(shape_, kin);

@@ -52,6 +52,8 @@ struct TrackerSettings {
   double detection_gate = 0.40;
   // Share of the last frame's change carried into the next frame's start.
   double predict = 0.0;
+  // Weight of the learned joint-angle prior (track/pose_prior.h; 0: off).
+  double pose_prior_weight = 0.0;
 };
 
 // One frame ready for tracking: grey image and mask at the working scale.
