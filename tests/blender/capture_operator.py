@@ -44,6 +44,7 @@ settings.clean_plate_path = plate
 settings.mask_mode = "fast"
 settings.frames = frames
 settings.smoothing = 2.0
+settings.pose_prior = 10.0
 result = bpy.ops.kagemusha.capture()
 assert result == {"FINISHED"}, result
 assert os.path.isfile(os.path.join(take, "take.json")), "no take written"
@@ -51,6 +52,7 @@ assert bpy.path.abspath(settings.take_dir).rstrip("/") == take
 import json  # noqa: E402
 stage = [s for s in json.load(open(os.path.join(take, "take.json")))["stages"] if s["name"] == "tracking"][0]
 assert stage["settings"]["smoothing"] == 2.0, stage["settings"]
+assert stage["settings"]["pose_prior_weight"] == 10.0, stage["settings"]
 masks = [s for s in json.load(open(os.path.join(take, "take.json")))["stages"] if s["name"] == "silhouettes"][0]
 assert masks["settings"]["mode_requested"] == "fast" and masks["settings"]["clean_plate"] == plate, masks["settings"]
 print("CAPTURE OK")

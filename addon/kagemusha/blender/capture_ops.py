@@ -23,6 +23,8 @@ def _capture_work(native, settings):
                    "mode": settings.mask_mode}
 
     track = {"smoothing": settings.smoothing}
+    if settings.pose_prior > 0:
+        track["settings"] = {"pose_prior_weight": settings.pose_prior}
 
     def work(progress):
         return capture.capture(native, video, take, silhouettes=silhouettes, track=track, progress=progress)

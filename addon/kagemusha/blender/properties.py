@@ -48,6 +48,10 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
         name="Smoothing", description="Temporal smoothing of the tracked motion, Gaussian sigma in frames "
         "(0: off; 4 is a fifteenth of a second at 60 fps, the command line's default there)",
         default=4.0, min=0.0, max=10.0)
+    pose_prior: bpy.props.FloatProperty(
+        name="Pose Prior", description="Draw the joint angles one camera cannot see (limbs turned towards or away "
+        "from it) towards those of everyday motion capture (0: off; 10 helps walking, hurts dance and martial arts)",
+        default=0.0, min=0.0, max=100.0)
 
     # Motion: edits
     edit_file: bpy.props.StringProperty(
