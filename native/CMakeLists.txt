@@ -36,13 +36,13 @@ add_library(kagemusha_core STATIC
   src/pipeline/tracking_job.cpp
   src/pipeline/texture_job.cpp
   src/track/flow_tracker.cpp
-  src/track/pose_prior.cpp
   src/track/shape_refinement.cpp
   src/texture/texture_atlas.cpp
   src/model/body_model.cpp
   src/model/joint_fit.cpp
   src/model/body_mesh.cpp
   src/model/rasterizer.cpp
+  src/model/pose_prior.cpp
   src/initialise/silhouette_database.cpp
   src/initialise/centre_lines.cpp
   src/initialise/part_ekf.cpp

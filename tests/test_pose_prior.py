@@ -1,4 +1,4 @@
-"""The tracker's learned joint-angle prior (native/src/track/pose_prior.cpp, built by
+"""The tracker's learned joint-angle prior (native/src/model/pose_prior.cpp, built by
 tools/build_pose_prior.py from the shared CMU clips, the ground truth's source takes held out)."""
 import os
 import subprocess
@@ -43,5 +43,5 @@ def test_the_compiled_prior_is_what_the_tool_builds(native, shared_data, repo_ro
     out = tmp_path / "prior.inc"
     subprocess.run([sys.executable, str(repo_root / "tools" / "build_pose_prior.py"), "--mocap",
                     str(shared_data / "mocap"), "-o", str(out)], check=True, capture_output=True)
-    compiled = (repo_root / "native" / "src" / "track" / "pose_prior_cmu.inc").read_text()
+    compiled = (repo_root / "native" / "src" / "model" / "pose_prior_cmu.inc").read_text()
     assert out.read_text() == compiled, "rebuild the prior: /usr/bin/python3 tools/build_pose_prior.py"

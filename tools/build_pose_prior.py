@@ -1,7 +1,7 @@
 #!/usr/bin/python3
 """Build the tracker's pose prior from the shared CMU mocap clips.
 
-    /usr/bin/python3 tools/build_pose_prior.py [--mocap DIR] [-o native/src/track/pose_prior_cmu.inc]
+    /usr/bin/python3 tools/build_pose_prior.py [--mocap DIR] [-o native/src/model/pose_prior_cmu.inc]
 
 Every clip of ../shared/data/mocap except the takes the Blender ground truth is rendered from
 (bench/groundtruth_all: 01_01 jump, 02_01 walk, 05_06 dance, 131_03 hop, 135 martial arts, in
@@ -9,7 +9,7 @@ either skeleton) is read at 30 frames/s; each frame's 14 CMU joints are fitted w
 (kn.fit_pose_to_joints, the previous frame as the start so twists carry over), and the joint
 angles the silhouette cannot pin down well -- head, upper arms, elbows, thighs, knees -- go into a
 Gaussian mixture (EM, full covariances). The result is written as C++ initialiser lists that the
-native library compiles in (native/src/track/pose_prior.cpp), so the prior needs no data file at
+native library compiles in (native/src/model/pose_prior.cpp), so the prior needs no data file at
 run time. The same inputs give the same numbers (fixed seed).
 """
 import argparse
@@ -109,7 +109,7 @@ def write_include(path, clips, frames, weights, means, covs, likelihood):
 def main(argv):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--mocap", default=os.path.join(REPO, "..", "shared", "data", "mocap"))
-    parser.add_argument("-o", "--output", default=os.path.join(REPO, "native", "src", "track", "pose_prior_cmu.inc"))
+    parser.add_argument("-o", "--output", default=os.path.join(REPO, "native", "src", "model", "pose_prior_cmu.inc"))
     args = parser.parse_args(argv)
     files = sorted(f for f in os.listdir(args.mocap) if f.endswith(".bvh") and not f.startswith(HELD_OUT))
     if not files:

@@ -107,6 +107,7 @@ def cmd_init(args):
         run_ekf=not args.no_ekf,
         refine_lengths=not args.standard_limbs,
         resolve_facing=not args.no_facing,
+        pose_prior=args.pose_prior,
         progress=ProgressLine(not args.quiet),
     )
     print(json.dumps({"take": os.path.abspath(args.output or args.take), **report}, indent=1))
@@ -385,6 +386,9 @@ def build_parser():
                    help="keep the standard adult's limb lengths (default: estimated from the silhouettes)")
     p.add_argument("--no-facing", action="store_true",
                    help="each frame's own front/back (default: chosen by continuity over the clip)")
+    p.add_argument("--pose-prior", type=float, default=0.0, metavar="WEIGHT",
+                   help="among the database's best matches, also prefer joint angles people take (the learned "
+                        "prior; 0.02 is a good weight; default 0: off): docs/initial-pose.md")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=cmd_init)
 

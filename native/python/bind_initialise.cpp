@@ -118,7 +118,8 @@ void bind_initialise(py::module_& m) {
   m.def(
       "estimate_take_initial_pose",
       [](const fs::path& take, const fs::path& output, const std::string& database, double height, int stride,
-         double confident, bool run_ekf, bool refine_lengths, bool resolve_facing, const py::object& progress) {
+         double confident, bool run_ekf, bool refine_lengths, bool resolve_facing, double pose_prior,
+         const py::object& progress) {
         InitialPoseJobOptions o;
         o.take = take;
         o.output_take = output;
@@ -129,13 +130,15 @@ void bind_initialise(py::module_& m) {
         o.settings.run_ekf = run_ekf;
         o.clip.refine_lengths = refine_lengths;
         o.clip.resolve_facing = resolve_facing;
+        o.settings.prior_weight = pose_prior;
         const InitialPoseJobReport report =
             python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_initial_pose_job(o, cb); });
         return json_to_python(report.to_json());
       },
       py::arg("take"), py::arg("output") = "", py::arg("database") = "", py::arg("height") = 0.0,
       py::arg("stride") = 1, py::arg("confident") = InitialPoseJobOptions{}.confident, py::arg("run_ekf") = true,
-      py::arg("refine_lengths") = true, py::arg("resolve_facing") = true, py::arg("progress") = nullptr,
+      py::arg("refine_lengths") = true, py::arg("resolve_facing") = true,
+      py::arg("pose_prior") = InitialPoseSettings{}.prior_weight, py::arg("progress") = nullptr,
       "Initial pose of every frame of a take (silhouette database + EKF, the person's height and limb lengths, "
       "front/back by continuity); rewrites the take (or writes output).");
   m.def(
@@ -269,7 +272,8 @@ void bind_initialise(py::module_& m) {
   m.def(
       "initialise_clip",
       [](const std::vector<std::filesystem::path>& masks, const CameraModel& camera, const SilhouetteDatabase& db,
-         const std::vector<int>& frames, double height, double confident, bool refine_lengths, bool resolve_facing) {
+         const std::vector<int>& frames, double height, double confident, bool refine_lengths, bool resolve_facing,
+         double pose_prior) {
         if (!frames.empty() && frames.size() != masks.size()) throw py::value_error("one frame number per mask");
         std::vector<int> numbers = frames;
         if (numbers.empty())
@@ -279,6 +283,7 @@ void bind_initialise(py::module_& m) {
         o.confident = confident;
         o.refine_lengths = refine_lengths;
         o.resolve_facing = resolve_facing;
+        o.settings.prior_weight = pose_prior;
         ClipInitialPose r;
         {
           py::gil_scoped_release release;
@@ -300,6 +305,7 @@ void bind_initialise(py::module_& m) {
       py::arg("masks"), py::arg("camera"), py::arg("database"), py::arg("frames") = std::vector<int>{},
       py::arg("height") = 0.0, py::arg("confident") = ClipInitialPoseOptions{}.confident,
       py::arg("refine_lengths") = true, py::arg("resolve_facing") = true,
+      py::arg("pose_prior") = InitialPoseSettings{}.prior_weight,
       "Initial poses of a clip's masks (PNG files, time order): per-frame match + EKF, height from the floor, limb "
       "lengths from the silhouettes, front/back by continuity. Poses and joints in the camera's world frame.");
 }

@@ -15,12 +15,12 @@
 #include "kagemusha/initialise/initial_pose.h"
 #include "kagemusha/model/body_mesh.h"
 #include "kagemusha/model/joint_fit.h"
+#include "kagemusha/model/pose_prior.h"
 #include "kagemusha/pipeline/texture_job.h"
 #include "kagemusha/pipeline/tracking_job.h"
 #include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/mesh_io.h"
 #include "kagemusha/track/flow_tracker.h"
-#include "kagemusha/track/pose_prior.h"
 #include "kagemusha/track/shape_refinement.h"
 
 namespace py = pybind11;

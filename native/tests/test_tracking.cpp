@@ -12,7 +12,7 @@
 #include "kagemusha/model/joint_fit.h"
 #include "kagemusha/model/rasterizer.h"
 #include "kagemusha/track/flow_tracker.h"
-#include "kagemusha/track/pose_prior.h"
+#include "kagemusha/model/pose_prior.h"
 #include "kagemusha/track/shape_refinement.h"
 #include "kagemusha/util/errors.h"
 

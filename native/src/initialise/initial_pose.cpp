@@ -7,6 +7,7 @@
 #include <Eigen/Cholesky>
 #include <opencv2/imgproc.hpp>
 
+#include "kagemusha/model/pose_prior.h"
 #include "kagemusha/model/rasterizer.h"
 #include "kagemusha/util/errors.h"
 #include "kagemusha/util/timing.h"
@@ -65,7 +66,7 @@ struct ConsensusPick {
 // Among candidates whose match distance is within `tolerance` of the best, take
 // the medoid (closest on average to all others, weighted by match quality).
 ConsensusPick pick_consensus(const std::vector<Candidate>& candidates, const std::vector<DatabaseMatch>& matches,
-                             const BodyShape& shape, double tolerance) {
+                             const BodyShape& shape, double tolerance, double prior_weight) {
   const size_t n = candidates.size();
   std::vector<std::vector<Eigen::Vector3d>> joints;
   for (const Candidate& c : candidates) joints.push_back(relative_joints(shape, c.pose));
@@ -75,7 +76,7 @@ ConsensusPick pick_consensus(const std::vector<Candidate>& candidates, const std
   double best_cost = std::numeric_limits<double>::infinity();
   for (size_t i = 0; i < n; ++i) {
     if (matches[i].distance > matches[0].distance + tolerance) continue;
-    double cost = 0;
+    double cost = prior_weight > 0 ? prior_weight * pose_prior_term(candidates[i].pose, false).cost : 0.0;
     for (size_t j = 0; j < n; ++j) cost += weight[j] * mean_distance(joints[i], joints[j]);
     if (cost < best_cost) {
       best_cost = cost;
@@ -447,7 +448,7 @@ InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera
   // Agreement among the best matches: silhouettes that several different
   // poses explain equally well (front/back, which leg is forward) give a
   // large spread, and such frames are not fit for initialising.
-  const ConsensusPick pick = pick_consensus(candidates, out.matches, shape, settings.consensus_tolerance);
+  const ConsensusPick pick = pick_consensus(candidates, out.matches, shape, settings.consensus_tolerance, settings.prior_weight);
   if (pick.index != 0) std::swap(candidates.front(), candidates[static_cast<size_t>(pick.index)]);
   out.entry = out.matches[static_cast<size_t>(pick.index)].entry;
   out.family = database.entry(static_cast<size_t>(out.entry)).family;

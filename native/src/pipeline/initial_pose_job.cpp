@@ -315,7 +315,8 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
                                    {"confident", o.confident},
                                    {"candidates", o.settings.candidates},
                                    {"ekf", o.settings.run_ekf},
-                                   {"ekf_passes", o.settings.ekf_passes}};
+                                   {"ekf_passes", o.settings.ekf_passes},
+                                   {"pose_prior", o.settings.prior_weight}};
   record_stage(take, "initial_pose", settings, rep.seconds, rep.to_json());
   report_progress(progress, 0.97, "writing the take");
   write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take);

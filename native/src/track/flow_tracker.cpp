@@ -1,5 +1,4 @@
 #include "kagemusha/track/flow_tracker.h"
-#include "kagemusha/track/pose_prior.h"
 
 #include <algorithm>
 #include <cmath>
@@ -11,6 +10,7 @@
 
 #include "kagemusha/initialise/initial_pose.h"
 #include "kagemusha/model/joint_fit.h"
+#include "kagemusha/model/pose_prior.h"
 #include "kagemusha/model/rasterizer.h"
 #include "kagemusha/util/errors.h"
 #include "kagemusha/util/statistics.h"
@@ -371,7 +371,6 @@ class FrameObjective {
     }
   }
 
-  // The detection: 14 joints minus the hips' midpoint, each axis one row.
   // The angles one view leaves open, drawn towards those people take.
   void add_pose_prior(const BodyPose& pose, Accumulator& acc) const {
     const PosePriorTerm term = pose_prior_term(pose, acc.ne != nullptr);
@@ -381,6 +380,7 @@ class FrameObjective {
     acc.ne->g += cfg_.pose_prior_weight * term.gradient;
   }
 
+  // The detection: 14 joints minus the hips' midpoint, each axis one row.
   void add_detection(const Kinematics& kin, Accumulator& acc) {
     if (detected_.empty()) return;
     const std::vector<Eigen::Vector3d> joints = cmu_joints(shape_, kin);

@@ -27,6 +27,14 @@ struct InitialPoseSettings {
   // Matches within this distance of the best (normalised pixels) may be
   // chosen as the consensus pose of the candidates.
   double consensus_tolerance = 0.05;
+  // The consensus pick may also weigh how common each candidate's joint
+  // angles are (model/pose_prior.h): metres of joint disagreement per unit of
+  // prior cost; 0: off (the default). The database's poses are jittered by
+  // hand-made rules, and of several that cast the silhouette alike the one
+  // people take is likelier right: 0.02 took bench/init from 82.1 to 79.5 mm,
+  // but the tracking it feeds got worse on two of three clips
+  // (docs/initial-pose.md), so it is not on by default.
+  double prior_weight = 0.0;
   double pixel_sigma = 2.5;    // centre-line noise, working-resolution pixels
   double rotation_sigma_torso = 0.25, rotation_sigma_limb = 0.45;  // radians
   double translation_sigma_torso = 0.06;  // metres across the view (depth: 4x)

@@ -52,7 +52,7 @@ struct TrackerSettings {
   double detection_gate = 0.40;
   // Share of the last frame's change carried into the next frame's start.
   double predict = 0.0;
-  // Weight of the learned joint-angle prior (track/pose_prior.h; 0: off).
+  // Weight of the learned joint-angle prior (model/pose_prior.h; 0: off).
   double pose_prior_weight = 0.0;
 };
 

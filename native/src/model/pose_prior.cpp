@@ -1,7 +1,6 @@
-#include "kagemusha/track/pose_prior.h"
+#include "kagemusha/model/pose_prior.h"
 
 #include <algorithm>
-#include <array>
 #include <cmath>
 #include <initializer_list>
 #include <limits>
