@@ -1,25 +1,18 @@
 """The tracker's learned joint-angle prior (native/src/model/pose_prior.cpp, built by
 tools/build_pose_prior.py from the shared CMU clips, the ground truth's source takes held out)."""
-import os
 import subprocess
 import sys
 
 import numpy as np
-import pytest
 
-from kagemusha.core import mocap
+from conftest import REPO
 
 
-def fitted_poses(native, path, step=3):
-    clip = mocap.load_bvh(str(path), fps=30)
-    joints = clip.joints
-    legs = np.linalg.norm(joints[:, 8] - joints[:, 9], axis=1) + np.linalg.norm(joints[:, 9] - joints[:, 10], axis=1)
-    joints = joints * (0.85 / np.median(legs))
-    poses, start = [], None
-    for frame in joints[::step]:
-        start = native.fit_pose_to_joints([list(map(float, j)) for j in frame], start=start)["pose"]
-        poses.append(start)
-    return poses
+def fitted_poses(path, step):
+    """The prior builder's own fit of a clip (imported here, once the `native` fixture has found the module)."""
+    sys.path.insert(0, str(REPO / "tools"))
+    from build_pose_prior import fitted_poses as fit_clip
+    return [fit["pose"] for fit in fit_clip(path, step)]
 
 
 def jittered(native, pose, rng, sigma):
@@ -30,7 +23,7 @@ def jittered(native, pose, rng, sigma):
 def test_held_out_walk_costs_less_than_the_same_poses_jittered(native, shared_data):
     # CMU 02_01 (the ground truth's walk) is not among the prior's clips.
     path = shared_data / "mocap" / "cmu_02_01_walk.bvh"
-    poses = fitted_poses(native, path)
+    poses = fitted_poses(path, step=3)
     rng = np.random.default_rng(7)
     walk = np.array([native.pose_prior_cost(p) for p in poses])
     noisy = np.array([native.pose_prior_cost(jittered(native, p, rng, 0.4)) for p in poses])

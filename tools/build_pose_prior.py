@@ -35,15 +35,24 @@ COMPONENTS = 8
 VARIANCE_FLOOR = 0.02 ** 2  # rad^2: no direction of the mixture is sharper than about a degree
 
 
-def clip_features(path):
-    clip = mocap.load_bvh(path, fps=30)
+def fitted_poses(path, step=1):
+    """The body model fitted to every `step`-th frame's joints of a BVH clip read at 30 frames/s
+    (the previous fit as the start, so twists carry over): a list of kn.fit_pose_to_joints results."""
+    clip = mocap.load_bvh(str(path), fps=30)
     joints = clip.joints
     legs = np.linalg.norm(joints[:, 8] - joints[:, 9], axis=1) + np.linalg.norm(joints[:, 9] - joints[:, 10], axis=1)
     joints = joints * (0.85 / np.median(legs))  # metres of a 1.7 m adult, whatever the source units
-    rows, start = [], None
-    for frame in joints:
+    fits, start = [], None
+    for frame in joints[::step]:
         fit = kn.fit_pose_to_joints([list(map(float, j)) for j in frame], start=start)
         start = fit["pose"]
+        fits.append(fit)
+    return fits
+
+
+def clip_features(path):
+    rows = []
+    for fit in fitted_poses(path):
         if fit["rms_m"] > 0.06:  # a frame the model cannot reach (a skeleton glitch): not a pose to learn
             continue
         rows.append([fit["pose"]["joints"][part][c] for part, comps in FEATURES for c in comps])

@@ -232,7 +232,7 @@ void bind_track(py::module_& m) {
       "pose_prior_cost",
       [](const py::object& pose) { return pose_prior_term(pose_from_json(python_to_json(pose), "pose"), false).cost; },
       py::arg("pose"),
-      "The learned joint-angle prior's cost of a pose (-log density, 0 at the most probable pose; see "
+      "The learned joint-angle prior's cost of a pose (-log density less that of the highest component's peak; see "
       "tools/build_pose_prior.py).");
   m.def(
       "pose_limit_violation",

@@ -10,9 +10,9 @@
 
 #include "kagemusha/initialise/initial_pose.h"
 #include "kagemusha/model/joint_fit.h"
+#include "kagemusha/model/pose_prior.h"
 #include "kagemusha/model/rasterizer.h"
 #include "kagemusha/track/flow_tracker.h"
-#include "kagemusha/model/pose_prior.h"
 #include "kagemusha/track/shape_refinement.h"
 #include "kagemusha/util/errors.h"
 

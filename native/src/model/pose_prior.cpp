@@ -22,7 +22,7 @@ struct Mixture {
   std::vector<Eigen::VectorXd> means;
   std::vector<Eigen::MatrixXd> precisions;
   std::vector<double> log_norm;
-  double best_log_density = 0.0;  // at the most probable component's mean
+  double best_log_density = 0.0;  // the highest component's peak (weight and spread), the cost's zero
 };
 
 const Mixture& mixture() {

@@ -13,8 +13,9 @@
 namespace kagemusha {
 
 struct PosePriorTerm {
-  // -log of the mixture density of the pose's angles, less the same at the
-  // mixture's most probable point: 0 there, 35-45 for the poses of everyday
+  // -log of the mixture density of the pose's angles, less the log of the
+  // highest component's peak (about 0 at that component's mean; the other
+  // components' mass can take it a little below), 35-45 for the poses of everyday
   // motion (walking, martial arts), 60 and more for the same poses with 0.4
   // radians of noise on every joint (measured on held-out CMU clips).
   double cost = 0.0;
