@@ -25,6 +25,8 @@ add_library(kagemusha_core STATIC
   src/silhouette/matte_import.cpp
   src/silhouette/contact_sheet.cpp
   src/silhouette/segmenter.cpp
+  src/keypoints/body_keypoints.cpp
+  src/keypoints/keypoint_detector.cpp
   src/take/take.cpp
   src/take/take_io.cpp
   src/take/pose_json.cpp
@@ -35,6 +37,7 @@ add_library(kagemusha_core STATIC
   src/pipeline/floor.cpp
   src/pipeline/tracking_job.cpp
   src/pipeline/texture_job.cpp
+  src/pipeline/keypoint_job.cpp
   src/track/flow_tracker.cpp
   src/track/shape_refinement.cpp
   src/texture/texture_atlas.cpp

@@ -57,6 +57,9 @@ py::dict initial_pose_dict(const InitialPose& r, const BodyShape& shape, const C
   d["joint_names"] = cmu_joint_names();
   d["has_alternative"] = r.has_alternative;
   d["facing_swapped"] = r.facing_swapped;
+  d["keypoint_error"] = r.keypoint_error;
+  d["twin_chosen"] = r.twin_chosen;
+  d["reading_keypoint_errors"] = r.reading_keypoint_errors;
   if (r.has_alternative) {
     const BodyPose alternative_world = pose_camera_to_world(r.alternative, camera);
     d["alternative_pose"] = json_to_python(pose_to_json(alternative_world));
@@ -273,7 +276,7 @@ void bind_initialise(py::module_& m) {
       "initialise_clip",
       [](const std::vector<std::filesystem::path>& masks, const CameraModel& camera, const SilhouetteDatabase& db,
          const std::vector<int>& frames, double height, double confident, bool refine_lengths, bool resolve_facing,
-         double pose_prior) {
+         double pose_prior, const py::object& keypoints, bool keypoint_lines) {
         if (!frames.empty() && frames.size() != masks.size()) throw py::value_error("one frame number per mask");
         std::vector<int> numbers = frames;
         if (numbers.empty())
@@ -284,6 +287,13 @@ void bind_initialise(py::module_& m) {
         o.refine_lengths = refine_lengths;
         o.resolve_facing = resolve_facing;
         o.settings.prior_weight = pose_prior;
+        o.settings.keypoint_lines = keypoint_lines;
+        if (!keypoints.is_none()) {
+          for (const py::handle& k : keypoints)
+            o.keypoints.push_back(k.is_none() ? std::nullopt
+                                              : std::optional<BodyKeypoints>(keypoints_from_json(python_to_json(k), "keypoints")));
+          if (o.keypoints.size() != masks.size()) throw py::value_error("one keypoint set (or None) per mask");
+        }
         ClipInitialPose r;
         {
           py::gil_scoped_release release;
@@ -305,7 +315,8 @@ void bind_initialise(py::module_& m) {
       py::arg("masks"), py::arg("camera"), py::arg("database"), py::arg("frames") = std::vector<int>{},
       py::arg("height") = 0.0, py::arg("confident") = ClipInitialPoseOptions{}.confident,
       py::arg("refine_lengths") = true, py::arg("resolve_facing") = true,
-      py::arg("pose_prior") = InitialPoseSettings{}.prior_weight,
+      py::arg("pose_prior") = InitialPoseSettings{}.prior_weight, py::arg("keypoints") = py::none(),
+      py::arg("keypoint_lines") = InitialPoseSettings{}.keypoint_lines,
       "Initial poses of a clip's masks (PNG files, time order): per-frame match + EKF, height from the floor, limb "
       "lengths from the silhouettes, front/back by continuity. Poses and joints in the camera's world frame.");
 }

@@ -13,15 +13,18 @@
 #include "bindings.h"
 #include "conversions.h"
 #include "kagemusha/initialise/initial_pose.h"
+#include "kagemusha/keypoints/keypoint_detector.h"
 #include "kagemusha/model/body_mesh.h"
 #include "kagemusha/model/joint_fit.h"
 #include "kagemusha/model/pose_prior.h"
+#include "kagemusha/pipeline/keypoint_job.h"
 #include "kagemusha/pipeline/texture_job.h"
 #include "kagemusha/pipeline/tracking_job.h"
 #include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/mesh_io.h"
 #include "kagemusha/track/flow_tracker.h"
 #include "kagemusha/track/shape_refinement.h"
+#include "kagemusha/util/errors.h"
 
 namespace py = pybind11;
 using namespace kagemusha;
@@ -67,6 +70,9 @@ TrackerSettings tracker_settings(const py::dict& d) {
     else if (k == "sigma_root_rotation") s.sigma_root_rotation = value.cast<double>();
     else if (k == "sigma_joint") s.sigma_joint = value.cast<double>();
     else if (k == "sigma_extremity") s.sigma_extremity = value.cast<double>();
+    else if (k == "keypoint_weight") s.keypoint_weight = value.cast<double>();
+    else if (k == "keypoint_sigma") s.keypoint_sigma = value.cast<double>();
+    else if (k == "keypoint_min_visibility") s.keypoint_min_visibility = value.cast<double>();
     else throw py::key_error("unknown tracker setting '" + k + "'");
   }
   return s;
@@ -332,6 +338,53 @@ void bind_track(py::module_& m) {
       py::arg("hold_out_every") = 0, py::arg("robust_scale") = TextureSettings{}.robust_scale,
       py::arg("sharpness_floor") = TextureSettings{}.sharpness_floor, py::arg("progress") = nullptr,
       "Gather the body mesh's texture atlas from a tracked take (texture.exr/.png, texture_confidence.png).");
+  m.def(
+      "detect_take_keypoints",
+      [](const std::filesystem::path& take, const std::string& output, const std::string& model,
+         const py::object& progress) {
+        KeypointJobOptions o;
+        o.take = take;
+        o.output_take = output;
+        if (!model.empty()) {
+          o.model = model;
+        } else if (const auto found = KeypointDetector::default_model()) {
+          o.model = *found;
+        } else {
+          throw FileError("no keypoint model: run tools/setup_keypoints.py (or pass model=PATH)");
+        }
+        const KeypointJobReport r =
+            python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_keypoint_job(o, cb); });
+        return json_to_python(r.to_json());
+      },
+      py::arg("take"), py::arg("output") = "", py::arg("model") = "", py::arg("progress") = nullptr,
+      "Find the person's 2D keypoints in every masked frame of a take (frames[i].keypoints).");
+  m.def(
+      "keypoint_model",
+      []() -> py::object {
+        const auto p = KeypointDetector::default_model();
+        return p ? py::object(py::str(p->string())) : py::object(py::none());
+      },
+      "The installed keypoint model's path (tools/setup_keypoints.py), or None.");
+  m.def(
+      "detect_keypoints",
+      [](const ImageArray& image, const std::vector<int>& box, const std::string& model) {
+        if (box.size() != 4) throw py::value_error("box must be [x, y, width, height]");
+        const cv::Mat img = python::array_to_mat(image);
+        const auto path = model.empty() ? KeypointDetector::default_model() : std::optional<std::filesystem::path>(model);
+        if (!path) throw FileError("no keypoint model: run tools/setup_keypoints.py (or pass model=PATH)");
+        BodyKeypoints k;
+        {
+          py::gil_scoped_release release;
+          k = KeypointDetector(*path).detect(img, cv::Rect(box[0], box[1], box[2], box[3]));
+        }
+        return json_to_python(keypoints_to_json(k));
+      },
+      py::arg("image"), py::arg("box"), py::arg("model") = "",
+      "2D keypoints of the person inside box [x, y, w, h] of a BGR frame: {presence, points: 33 x [x, y, visibility]}.");
+  m.def("keypoint_names", []() {
+    const auto& n = keypoint_names();
+    return std::vector<std::string>(n.begin(), n.end());
+  });
   m.def("tracking_work_scale", &tracking_work_scale, py::arg("person_pixels"), py::arg("target_pixels") = 320.0);
   m.def(
       "track_take",

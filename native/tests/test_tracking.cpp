@@ -146,7 +146,9 @@ TEST(FlowTracker, RejectsFramesItDidNotPrepare) {
   FlowTracker tracker(shape, test_camera(), 0.5);
   EXPECT_THROW(tracker.track(TrackerFrame{}), InputError);  // not started
   cv::Mat wrong(100, 100, CV_8U, cv::Scalar(0));
-  EXPECT_THROW(tracker.reset(TrackerFrame{wrong, {}}, standing()), InputError);
+  TrackerFrame unprepared;
+  unprepared.grey = wrong;
+  EXPECT_THROW(tracker.reset(unprepared, standing()), InputError);
   EXPECT_THROW(FlowTracker(shape, test_camera(), 1.5), InputError);
 }
 

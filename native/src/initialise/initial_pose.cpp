@@ -2,11 +2,13 @@
 
 #include <algorithm>
 #include <limits>
+#include <optional>
 #include <cmath>
 
 #include <Eigen/Cholesky>
 #include <opencv2/imgproc.hpp>
 
+#include "kagemusha/model/joint_fit.h"
 #include "kagemusha/model/pose_prior.h"
 #include "kagemusha/model/rasterizer.h"
 #include "kagemusha/util/errors.h"
@@ -58,6 +60,40 @@ double mean_distance(const std::vector<Eigen::Vector3d>& a, const std::vector<Ei
   return s / static_cast<double>(a.size());
 }
 
+using PartLines = std::array<CentreLine, kPartCount>;
+
+// The bone line of each part between its keypoints (work-scale pixels; the
+// head has none). Their confidence is the less visible end's visibility.
+PartLines keypoint_part_lines(const BodyKeypoints& kp, double min_visibility) {
+  enum : int { kLShoulder = 11, kRShoulder, kLElbow, kRElbow, kLWrist, kRWrist, kLPinky, kRPinky, kLIndex, kRIndex,
+               kLHip = 23, kRHip, kLKnee, kRKnee, kLAnkle, kRAnkle, kLFootIndex = 31, kRFootIndex };
+  const auto at = [&](int k) { return kp.pixel[static_cast<size_t>(k)]; };
+  const auto vis = [&](int k) { return kp.visibility[static_cast<size_t>(k)]; };
+  PartLines lines{};
+  const auto set = [&](Part p, Eigen::Vector2d a, Eigen::Vector2d b, double v) {
+    if (v < min_visibility || (b - a).norm() < 2.0) return;
+    CentreLine& l = lines[static_cast<size_t>(index(p))];
+    l.valid = true;
+    l.start = a;
+    l.end = b;
+    l.confidence = v;
+  };
+  set(Part::kTorso, 0.5 * (at(kLHip) + at(kRHip)), 0.5 * (at(kLShoulder) + at(kRShoulder)),
+      std::min({vis(kLHip), vis(kRHip), vis(kLShoulder), vis(kRShoulder)}));
+  const std::array<std::array<int, 2>, 8> bones{{{kLShoulder, kLElbow}, {kRShoulder, kRElbow}, {kLHip, kLKnee},
+                                                 {kRHip, kRKnee}, {kLElbow, kLWrist}, {kRElbow, kRWrist},
+                                                 {kLKnee, kLAnkle}, {kRKnee, kRAnkle}}};
+  const std::array<Part, 8> bone_parts{Part::kLeftUpperArm, Part::kRightUpperArm, Part::kLeftThigh, Part::kRightThigh,
+                                       Part::kLeftForearm, Part::kRightForearm, Part::kLeftShin, Part::kRightShin};
+  for (size_t k = 0; k < bones.size(); ++k)
+    set(bone_parts[k], at(bones[k][0]), at(bones[k][1]), std::min(vis(bones[k][0]), vis(bones[k][1])));
+  set(Part::kLeftHand, at(kLWrist), 0.5 * (at(kLIndex) + at(kLPinky)), std::min({vis(kLWrist), vis(kLIndex), vis(kLPinky)}));
+  set(Part::kRightHand, at(kRWrist), 0.5 * (at(kRIndex) + at(kRPinky)), std::min({vis(kRWrist), vis(kRIndex), vis(kRPinky)}));
+  set(Part::kLeftFoot, at(kLAnkle), at(kLFootIndex), std::min(vis(kLAnkle), vis(kLFootIndex)));
+  set(Part::kRightFoot, at(kRAnkle), at(kRFootIndex), std::min(vis(kRAnkle), vis(kRFootIndex)));
+  return lines;
+}
+
 struct ConsensusPick {
   int index = 0;
   double spread = 0.0;  // median joint distance of the candidates to the pick, metres
@@ -97,7 +133,7 @@ ConsensusPick pick_consensus(const std::vector<Candidate>& candidates, const std
 // part's filter seeded by the pose its refined parents give it.
 BodyPose ekf_pass(BodyPose pose, const std::vector<Candidate>& candidates, const BodyShape& shape,
                 const CameraModel& work_camera, double scale, const InitialPoseSettings& settings,
-                std::array<PartEstimate, kPartCount>& parts) {
+                std::array<PartEstimate, kPartCount>& parts, const PartLines* keypoint_lines) {
   for (int i = 0; i < kPartCount; ++i) {
     const Part p = static_cast<Part>(i);
     const Kinematics kin = forward_kinematics(shape, pose);
@@ -122,6 +158,18 @@ BodyPose ekf_pass(BodyPose pose, const std::vector<Candidate>& candidates, const
         sources.push_back(&line);
         if (q == p && mirror_of(p) == p) break;
       }
+    // The keypoints' bone line of this part (labelled: no mirror), one more
+    // candidate through the same overlap test and gate.
+    if (keypoint_lines) {
+      const CentreLine& line = (*keypoint_lines)[static_cast<size_t>(i)];
+      if (line.valid && segments_overlap(a, b, line.start, line.end)) {
+        PlaneObservation o;
+        o.normal = plane_normal(work_camera.pixel_ray(line.start), work_camera.pixel_ray(line.end));
+        o.sigma = settings.pixel_sigma / (0.3 + 0.7 * line.confidence) * depth / mean_focal(work_camera);
+        observations.push_back(o);
+        sources.push_back(&line);
+      }
+    }
     PartEstimate& est = parts[i];
     est = PartEstimate{};
     est.candidate_lines = static_cast<int>(observations.size());
@@ -166,10 +214,11 @@ Candidate candidate_for(const BodyPose& pose, const cv::Mat& work_mask, const Bo
 // a part the match placed a little off is pulled the rest of the way.
 BodyPose refine_by_ekf(BodyPose pose, std::vector<Candidate>& candidates, const cv::Mat& work_mask,
                        const BodyShape& shape, const CameraModel& work_camera, double scale,
-                       const InitialPoseSettings& settings, std::array<PartEstimate, kPartCount>& parts) {
+                       const InitialPoseSettings& settings, std::array<PartEstimate, kPartCount>& parts,
+                       const PartLines* keypoint_lines) {
   for (int pass = 0; pass < std::max(1, settings.ekf_passes); ++pass) {
     if (pass > 0) candidates.front() = candidate_for(pose, work_mask, shape, work_camera);
-    pose = ekf_pass(pose, candidates, shape, work_camera, scale, settings, parts);
+    pose = ekf_pass(pose, candidates, shape, work_camera, scale, settings, parts, keypoint_lines);
   }
   return pose;
 }
@@ -180,7 +229,8 @@ BodyPose refine_by_ekf(BodyPose pose, std::vector<Candidate>& candidates, const 
 // so only the one chosen is rendered.
 void add_facing_alternative(InitialPose& out, const NormalisedSilhouette& query, const cv::Mat& work_mask,
                             const CameraModel& work_camera, const CameraModel& camera, const BodyShape& shape,
-                            const SilhouetteDatabase& database, double scale, const InitialPoseSettings& settings) {
+                            const SilhouetteDatabase& database, double scale, const InitialPoseSettings& settings,
+                            const PartLines* keypoint_lines) {
   const Eigen::Vector3d up = world_up_in_camera(camera);
   const Eigen::Vector3d facing = horizontal_facing(out.refined, up);
   if (facing.isZero()) return;
@@ -200,13 +250,95 @@ void add_facing_alternative(InitialPose& out, const NormalisedSilhouette& query,
     std::array<PartEstimate, kPartCount> parts{};
     const BodyPose placed = candidates.front().pose;
     out.alternative_matched = placed;
-    out.alternative = settings.run_ekf ? refine_by_ekf(placed, candidates, work_mask, shape, work_camera, scale, settings, parts)
+    out.alternative = settings.run_ekf ? refine_by_ekf(placed, candidates, work_mask, shape, work_camera, scale, settings,
+                                                       parts, keypoint_lines)
                                        : placed;
     out.iou_alternative = silhouette_iou(shape, out.alternative, work_camera, work_mask);
     out.alternative_match_distance = m.distance;
     out.has_alternative = true;
     return;
   }
+}
+
+// One reading of the silhouette: a pose as placed and as refined, with what
+// the frame's figures say of it.
+struct Reading {
+  BodyPose matched, refined;
+  double iou = 0.0, match_distance = 0.0, keypoint_error = -1.0;
+  bool twin = false;
+  std::array<PartEstimate, kPartCount> parts{};
+};
+
+BodyKeypoints keypoints_at_scale(const BodyKeypoints& keypoints, double scale) {
+  // The resized mask's pixel-centre convention: x' = (x + 0.5) s - 0.5.
+  BodyKeypoints out = keypoints;
+  if (scale < 1.0)
+    for (Eigen::Vector2d& p : out.pixel) p = (p.array() + 0.5) * scale - 0.5;
+  return out;
+}
+
+// The pose, its facing alternative and the depth-mirrored twin of each,
+// refined alike; the one closest to the keypoints becomes `refined`, the
+// closest that faces the other way the alternative.
+void choose_by_keypoints(InitialPose& out, const BodyKeypoints& kp, const cv::Mat& work_mask,
+                         const CameraModel& work_camera, const BodyShape& shape, double scale,
+                         const InitialPoseSettings& settings, const PartLines* keypoint_lines) {
+  const double height_px = mask_box(work_mask).height;
+  std::vector<Reading> readings;
+  readings.push_back({out.matched, out.refined, out.iou_refined, out.match_distance, -1.0, false, out.parts});
+  if (out.has_alternative)
+    readings.push_back({out.alternative_matched, out.alternative, out.iou_alternative, out.alternative_match_distance,
+                        -1.0, false, {}});
+  const size_t originals = readings.size();
+  for (size_t i = 0; i < originals; ++i) {
+    Reading twin;
+    twin.matched = depth_mirrored_twin(shape, readings[i].refined);
+    std::vector<Candidate> candidates{candidate_for(twin.matched, work_mask, shape, work_camera)};
+    twin.refined = settings.run_ekf
+                       ? refine_by_ekf(twin.matched, candidates, work_mask, shape, work_camera, scale, settings,
+                                       twin.parts, keypoint_lines)
+                       : twin.matched;
+    twin.iou = silhouette_iou(shape, twin.refined, work_camera, work_mask);
+    twin.match_distance = readings[i].match_distance;
+    twin.twin = true;
+    readings.push_back(twin);
+  }
+  for (Reading& r : readings)
+    r.keypoint_error = keypoint_error(shape, r.refined, work_camera, kp, height_px, settings.keypoint_min_visibility);
+  for (const Reading& r : readings) out.reading_keypoint_errors.push_back(r.keypoint_error);
+  if (readings.front().keypoint_error < 0) return;  // too few keypoints in view to judge
+  // A twin must beat the database's own readings clearly: seen from the
+  // front, the twin of the pose turned round faces the right way with the
+  // right labels and differs only in depth (arms and legs forward or back),
+  // which the keypoints cannot see either (walk cam4 of the ground truth:
+  // 0.038 against 0.039, and 215 mm against 72).
+  const auto better = [&](const Reading& a, const Reading& b) {
+    return a.keypoint_error + (a.twin ? settings.keypoint_twin_margin : 0.0) <
+           b.keypoint_error + (b.twin ? settings.keypoint_twin_margin : 0.0);
+  };
+  const auto best = std::min_element(readings.begin(), readings.end(), better);
+  const Eigen::Vector3d up = Eigen::Vector3d(0, -1, 0);  // only the sign of the facing's dot product matters
+  const Eigen::Vector3d facing = horizontal_facing(best->refined, up);
+  const Reading* other = nullptr;
+  for (const Reading& r : readings)
+    if (horizontal_facing(r.refined, up).dot(facing) < 0 && (!other || better(r, *other))) other = &r;
+  const Reading chosen = *best;
+  if (other) {
+    out.has_alternative = true;
+    out.alternative_matched = other->matched;
+    out.alternative = other->refined;
+    out.iou_alternative = other->iou;
+    out.alternative_match_distance = other->match_distance;
+    out.alternative_keypoint_error = other->keypoint_error;
+    out.alternative_twin = other->twin;
+  }
+  out.matched = chosen.matched;
+  out.refined = chosen.refined;
+  out.iou_refined = chosen.iou;
+  out.match_distance = chosen.match_distance;
+  out.keypoint_error = chosen.keypoint_error;
+  out.twin_chosen = chosen.twin;
+  out.parts = chosen.parts;
 }
 
 }  // namespace
@@ -216,6 +348,36 @@ Eigen::Vector3d horizontal_facing(const BodyPose& pose, const Eigen::Vector3d& u
   const Eigen::Vector3d forward = rotation_from_vector(pose.root_rotation) * Eigen::Vector3d::UnitZ();
   const Eigen::Vector3d flat = forward - forward.dot(u) * u;
   return flat.norm() < 1e-3 ? Eigen::Vector3d::Zero() : Eigen::Vector3d(flat.normalized());
+}
+
+BodyPose depth_mirrored_twin(const BodyShape& shape, const BodyPose& pose) {
+  // cmu_joint_names() with left and right exchanged.
+  static constexpr std::array<size_t, 14> mirror{0, 1, 5, 6, 7, 2, 3, 4, 11, 12, 13, 8, 9, 10};
+  const std::vector<Eigen::Vector3d> joints = cmu_joints(shape, forward_kinematics(shape, pose));
+  const Eigen::Vector3d hips = 0.5 * (joints[8] + joints[11]);
+  const Eigen::Vector3d ray = hips.normalized();  // the camera centre is the origin
+  std::vector<Eigen::Vector3d> reflected(joints.size());
+  for (size_t j = 0; j < joints.size(); ++j)
+    reflected[mirror[j]] = joints[j] - 2.0 * (joints[j] - hips).dot(ray) * ray;
+  return fit_pose_to_joints(shape, reflected, &pose).pose;
+}
+
+double keypoint_error(const BodyShape& shape, const BodyPose& pose, const CameraModel& camera,
+                      const BodyKeypoints& keypoints, double person_height_px, double min_visibility) {
+  if (person_height_px <= 0) return -1.0;
+  const std::vector<Eigen::Vector3d> joints = cmu_joints(shape, forward_kinematics(shape, pose));
+  double sum = 0.0;
+  int count = 0;
+  for (int j = 0; j < static_cast<int>(joints.size()); ++j) {
+    const int k = keypoint_of_cmu_joint(j);
+    if (k < 0 || keypoints.visibility[static_cast<size_t>(k)] < min_visibility) continue;
+    const Eigen::Vector3d& X = joints[static_cast<size_t>(j)];
+    if (X.z() <= 0.05) continue;
+    const double d = (camera.project_camera_point(X) - keypoints.pixel[static_cast<size_t>(k)]).norm() / person_height_px;
+    sum += std::min(d, 0.25);  // a keypoint on the wrong limb costs no more than a lost one
+    ++count;
+  }
+  return count >= 4 ? sum / count : -1.0;
 }
 
 int resolve_facing(std::vector<InitialPose*>& estimates, const std::vector<int>& frames, const CameraModel& camera) {
@@ -237,7 +399,15 @@ int resolve_facing(std::vector<InitialPose*>& estimates, const std::vector<int>&
     const InitialPose& e = *estimates[i];
     if (!e.has_alternative) return 0.0;
     const double best = std::max(e.iou_refined, e.iou_alternative);
-    return (best - (s == 0 ? e.iou_refined : e.iou_alternative)) / 0.02;
+    double cost = (best - (s == 0 ? e.iou_refined : e.iou_alternative)) / 0.02;
+    // Keypoints say which way the body faces (which shoulder is the left):
+    // 0.01 person heights of mean joint distance is one unit, so a frame
+    // turned round (0.1 or more) costs about as much as half a turn between
+    // neighbouring frames.
+    if (e.keypoint_error >= 0 && e.alternative_keypoint_error >= 0)
+      cost += ((s == 0 ? e.keypoint_error : e.alternative_keypoint_error) -
+               std::min(e.keypoint_error, e.alternative_keypoint_error)) / 0.01;
+    return cost;
   };
   // Cost of turning between neighbouring estimates, in units of a quick
   // turn: 0.2 radians a frame (340 degrees a second at 30 fps, a pirouette)
@@ -277,6 +447,8 @@ int resolve_facing(std::vector<InitialPose*>& estimates, const std::vector<int>&
       std::swap(e.matched, e.alternative_matched);
       std::swap(e.iou_refined, e.iou_alternative);
       std::swap(e.match_distance, e.alternative_match_distance);
+      std::swap(e.keypoint_error, e.alternative_keypoint_error);
+      std::swap(e.twin_chosen, e.alternative_twin);
       e.facing_swapped = !e.facing_swapped;
       ++swapped;
     }
@@ -407,7 +579,8 @@ BodyPose aim_part(const BodyShape& shape, const BodyPose& pose, Part p, const Ei
 }
 
 InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera, const BodyShape& shape,
-                                  const SilhouetteDatabase& database, const InitialPoseSettings& settings) {
+                                  const SilhouetteDatabase& database, const InitialPoseSettings& settings,
+                                  const BodyKeypoints* keypoints) {
   if (mask.empty() || mask.type() != CV_8U) throw InputError("initial pose needs an 8-bit person mask");
   if (mask.cols != camera.width || mask.rows != camera.height)
     throw InputError("mask is " + std::to_string(mask.cols) + "x" + std::to_string(mask.rows) + " but camera '" +
@@ -459,13 +632,23 @@ InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera
   out.seconds_match = seconds_since(t0);
 
   const auto t1 = Clock::now();
+  // The keypoints at the working scale, and the bone lines they give the EKF.
+  std::optional<BodyKeypoints> work_keypoints;
+  std::optional<PartLines> keypoint_lines;
+  if (keypoints && settings.use_keypoints) {
+    work_keypoints = keypoints_at_scale(*keypoints, scale);
+    if (settings.keypoint_lines) keypoint_lines = keypoint_part_lines(*work_keypoints, settings.keypoint_min_visibility);
+  }
+  const PartLines* lines = keypoint_lines ? &*keypoint_lines : nullptr;
   const BodyPose pose = settings.run_ekf ? refine_by_ekf(out.matched, candidates, work_mask, shape, work_camera, scale,
-                                                         settings, out.parts)
+                                                         settings, out.parts, lines)
                                          : out.matched;
   out.refined = pose;
   out.iou_refined = silhouette_iou(shape, pose, work_camera, work_mask);
   out.seconds_ekf = seconds_since(t1);
-  if (settings.facing_alternative) add_facing_alternative(out, query, work_mask, work_camera, camera, shape, database, scale, settings);
+  if (settings.facing_alternative)
+    add_facing_alternative(out, query, work_mask, work_camera, camera, shape, database, scale, settings, lines);
+  if (work_keypoints) choose_by_keypoints(out, *work_keypoints, work_mask, work_camera, shape, scale, settings, lines);
   out.confidence = frame_confidence(out);
   return out;
 }

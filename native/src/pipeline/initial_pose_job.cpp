@@ -29,6 +29,8 @@ nlohmann::json pose_record(const InitialPose& r, const BodyPose& world_pose, dou
   pose["part_confidence"] = parts;
   pose["match"] = {{"distance", r.match_distance}, {"family", pose_family_name(r.family)},
                    {"iou", r.iou_refined}, {"spread_m", r.spread_m}, {"facing_swapped", r.facing_swapped}};
+  if (r.keypoint_error >= 0)
+    pose["keypoints"] = {{"error", r.keypoint_error}, {"twin_chosen", r.twin_chosen}};
   return pose;
 }
 
@@ -45,7 +47,9 @@ nlohmann::json InitialPoseJobReport::to_json() const {
           {"median_ms_ekf", median_ms_ekf},
           {"length_frames", length_frames},
           {"length_scale", length_scale_json()},
-          {"facing_swaps", facing_swaps}};
+          {"facing_swaps", facing_swaps},
+          {"keypoint_frames", keypoint_frames},
+          {"twins_chosen", twins_chosen}};
 }
 
 nlohmann::json InitialPoseJobReport::length_scale_json() const {
@@ -172,6 +176,8 @@ ClipInitialPose initialise_clip(const std::vector<int>& frames, const MaskSource
                                 const ProgressCallback& progress) {
   check_height(o.height);
   if (frames.empty()) throw InputError("initial pose: no frame to estimate");
+  if (!o.keypoints.empty() && o.keypoints.size() != frames.size())
+    throw InputError("initial pose: one keypoint set (or none) per frame");
   ClipInitialPose out;
   const BodyShape start = BodyShape::standard_adult(o.height > 0 ? o.height : 1.70);
   const bool lengths_wanted = o.refine_lengths;
@@ -181,7 +187,8 @@ ClipInitialPose initialise_clip(const std::vector<int>& frames, const MaskSource
     for (size_t k = 0; k < frames.size(); ++k) {
       report_progress(progress, from + pass_share * static_cast<double>(k) / frames.size(),
                       std::string(what) + ", frame " + std::to_string(frames[k]));
-      estimates.push_back(estimate_initial_pose(mask_of(k), camera, shape, db, o.settings));
+      const BodyKeypoints* keypoints = k < o.keypoints.size() && o.keypoints[k] ? &*o.keypoints[k] : nullptr;
+      estimates.push_back(estimate_initial_pose(mask_of(k), camera, shape, db, o.settings, keypoints));
     }
     return estimates;
   };
@@ -263,6 +270,7 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
   }
   const MaskSource mask_of = [&](size_t k) { return read_mask_png(o.take / take.frames[chosen[k]].mask); };
   ClipInitialPoseOptions clip = o.clip;
+  for (size_t index : chosen) clip.keypoints.push_back(take.frames[index].keypoints);
   clip.height = o.height;
   clip.confident = o.confident;
   clip.settings = o.settings;
@@ -280,6 +288,8 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
   rep.height = shape.height;
   std::vector<double> ms_match, ms_ekf;
   for (const InitialPose& e : result.estimates) {
+    rep.keypoint_frames += e.keypoint_error >= 0;
+    rep.twins_chosen += e.twin_chosen;
     ms_match.push_back(e.seconds_match * 1000);
     ms_ekf.push_back(e.seconds_ekf * 1000);
   }
@@ -316,7 +326,8 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
                                    {"candidates", o.settings.candidates},
                                    {"ekf", o.settings.run_ekf},
                                    {"ekf_passes", o.settings.ekf_passes},
-                                   {"pose_prior", o.settings.prior_weight}};
+                                   {"pose_prior", o.settings.prior_weight},
+                                   {"keypoints", o.settings.use_keypoints}};
   record_stage(take, "initial_pose", settings, rep.seconds, rep.to_json());
   report_progress(progress, 0.97, "writing the take");
   write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take);

@@ -309,6 +309,8 @@ nlohmann::json tracking_settings(const TrackingJobOptions& o) {
                     {"lost_after", o.lost_after},
                     {"silhouette_term", o.tracker.use_silhouette},
                     {"pose_prior_weight", o.tracker.pose_prior_weight},
+                    {"keypoint_weight", o.tracker.keypoint_weight},
+                    {"keypoint_sigma", o.tracker.keypoint_sigma},
                     {"refine_widths", o.refine_widths},
                     {"use_detections", o.use_detections},
                     {"pyramid_levels", o.tracker.pyramid_levels},
@@ -331,6 +333,7 @@ nlohmann::json TrackingJobReport::to_json() const {
           {"frames_per_second", frames_per_second},
           {"work_scale", work_scale},
           {"detections_used", detections_used},
+          {"keypoint_frames", keypoint_frames},
           {"width_iou_before", width_iou_before},
           {"width_iou_after", width_iou_after}};
 }
@@ -374,6 +377,10 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
       throw VideoError(take.source.path + ": the video ends at frame " + std::to_string(f.index) + ", before the take does");
     const cv::Mat mask = f.mask.empty() ? cv::Mat() : read_mask_png(o.take / f.mask);
     TrackerFrame frame = tracker.prepare(image, mask);
+    if (f.keypoints && o.tracker.keypoint_weight > 0) {
+      frame.keypoints = tracker.prepare_keypoints(*f.keypoints);
+      ++rep.keypoint_frames;
+    }
     rep.seconds_decode += seconds_since(td);
     const auto tt = Clock::now();
     if (static_cast<int>(i) < anchor) {

@@ -1,5 +1,7 @@
 #include "kagemusha/take/pose_json.h"
 
+#include <cmath>
+
 #include "kagemusha/util/errors.h"
 
 namespace kagemusha {
@@ -83,6 +85,40 @@ BodyShape shape_from_json(const nlohmann::json& j, const std::string& origin) {
   shape.attach_joints_to_bones();
   shape.validate();
   return shape;
+}
+
+nlohmann::json keypoints_to_json(const BodyKeypoints& keypoints) {
+  nlohmann::json points = nlohmann::json::array();
+  // Millipixel and thousandth precision: the network is good to a pixel or
+  // two, and a take holds a frame's 33 points in about 0.6 kB this way.
+  const auto rounded = [](double v, double unit) { return std::round(v / unit) * unit; };
+  for (int i = 0; i < BodyKeypoints::kCount; ++i) {
+    const auto k = static_cast<size_t>(i);
+    points.push_back({rounded(keypoints.pixel[k].x(), 1e-3), rounded(keypoints.pixel[k].y(), 1e-3),
+                      rounded(keypoints.visibility[k], 1e-3)});
+  }
+  return {{"presence", rounded(keypoints.presence, 1e-3)}, {"points", points}};
+}
+
+BodyKeypoints keypoints_from_json(const nlohmann::json& j, const std::string& origin) {
+  if (!j.is_object()) throw FormatError(origin, "keypoints", "expected an object");
+  if (!j.contains("presence") || !j["presence"].is_number())
+    throw FormatError(origin, "keypoints.presence", "must be a number in 0..1");
+  if (!j.contains("points") || !j["points"].is_array() || j["points"].size() != BodyKeypoints::kCount)
+    throw FormatError(origin, "keypoints.points", "must be a list of " + std::to_string(BodyKeypoints::kCount) + " [x, y, visibility]");
+  BodyKeypoints out;
+  out.presence = j["presence"].get<double>();
+  for (int i = 0; i < BodyKeypoints::kCount; ++i) {
+    const nlohmann::json& p = j["points"][static_cast<size_t>(i)];
+    const std::string field = "keypoints.points[" + std::to_string(i) + "]";
+    if (!p.is_array() || p.size() != 3 || !p[0].is_number() || !p[1].is_number() || !p[2].is_number())
+      throw FormatError(origin, field, "must be [x, y, visibility]");
+    const double v = p[2].get<double>();
+    if (v < 0 || v > 1) throw FormatError(origin, field, "visibility must be within 0..1");
+    out.pixel[static_cast<size_t>(i)] = Eigen::Vector2d(p[0].get<double>(), p[1].get<double>());
+    out.visibility[static_cast<size_t>(i)] = v;
+  }
+  return out;
 }
 
 }  // namespace kagemusha

@@ -64,6 +64,7 @@ json frame_to_json(const TakeFrame& f) {
             {"flags", f.quality.flags}};
   json out = {{"index", f.index}, {"mask", f.mask.empty() ? json(nullptr) : json(f.mask)}, {"quality", q}};
   out["pose"] = f.pose ? *f.pose : json(nullptr);
+  if (f.keypoints) out["keypoints"] = keypoints_to_json(*f.keypoints);
   return out;
 }
 
@@ -81,6 +82,14 @@ TakeFrame frame_from_json(const JsonReader& node) {
       pose.fail("invalid pose (" + e.field() + "): " + e.problem());
     }
     f.pose = pose.raw();
+  }
+  if (node.has("keypoints")) {
+    const JsonReader keypoints = node.at("keypoints");
+    try {
+      f.keypoints = keypoints_from_json(keypoints.raw(), "");
+    } catch (const FormatError& e) {
+      keypoints.fail("invalid keypoints (" + e.field() + "): " + e.problem());
+    }
   }
   const JsonReader q = node.at("quality");
   f.quality.person_found = q.at("person_found").boolean();

@@ -9,6 +9,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "kagemusha/initialise/initial_pose.h"
+#include "kagemusha/keypoints/body_keypoints.h"
 #include "kagemusha/model/joint_fit.h"
 #include "kagemusha/model/pose_prior.h"
 #include "kagemusha/model/rasterizer.h"
@@ -325,6 +326,19 @@ class FrameObjective {
   }
   bool uses_detection() const { return !detected_.empty(); }
 
+  // The limb joints' keypoints the network believes in view.
+  void set_keypoints(const BodyKeypoints& keypoints) {
+    keypoints_.clear();
+    for (int j = 0; j < static_cast<int>(cmu_joint_names().size()); ++j) {
+      const int k = keypoint_of_cmu_joint(j);
+      if (k < 0) continue;
+      const double visibility = keypoints.visibility[static_cast<size_t>(k)];
+      if (visibility < cfg_.keypoint_min_visibility) continue;
+      keypoints_.push_back({j, keypoints.pixel[static_cast<size_t>(k)], visibility});
+    }
+  }
+  int keypoint_count() const { return static_cast<int>(keypoints_.size()); }
+
   const Eigen::VectorXd& prior() const { return prior_; }
   const BodyPose& start() const { return start_; }
 
@@ -334,6 +348,7 @@ class FrameObjective {
     if (ne) stats = Stats{};
     add_flow(kin, level, acc);
     add_detection(kin, acc);
+    if (cfg_.keypoint_weight > 0) add_keypoints(kin, acc);
     if (silhouette_) add_silhouette(kin, acc);
     if (cfg_.pose_prior_weight > 0) add_pose_prior(pose, acc);
     return acc.cost;
@@ -406,6 +421,22 @@ class FrameObjective {
     }
   }
 
+  // Keypoints: each joint's projection minus its keypoint, one row per axis.
+  void add_keypoints(const Kinematics& kin, Accumulator& acc) {
+    if (keypoints_.empty()) return;
+    const std::vector<Eigen::Vector3d> joints = cmu_joints(shape_, kin);
+    Eigen::Matrix<double, 2, 3> Jp;
+    for (const Keypoint& k : keypoints_) {
+      const Eigen::Vector3d& X = joints[static_cast<size_t>(k.joint)];
+      if (X.z() <= 0.05) continue;
+      const Eigen::Vector2d r = camera_.project_camera_point(X, &Jp) - k.pixel;
+      const Part part = part_carrying_cmu_joint(k.joint);
+      for (int axis = 0; axis < 2; ++axis)
+        acc.add(part, X, Jp.row(axis).transpose(), r[axis], cfg_.keypoint_sigma, cfg_.huber,
+                cfg_.keypoint_weight * k.weight);
+    }
+  }
+
   // (1) Model outline -> the mask's edge (the signed distance should be 0);
   // each outline point carries its outward image normal, so a point is only
   // pulled to an edge that faces the same way. (2) The mask's edge -> the
@@ -470,6 +501,12 @@ class FrameObjective {
   bool silhouette_ = false;
   std::vector<Eigen::Vector3d> detected_;
   double detection_weight_ = 1.0;
+  struct Keypoint {
+    int joint;              // into cmu_joints()
+    Eigen::Vector2d pixel;  // working scale
+    double weight;          // the network's visibility
+  };
+  std::vector<Keypoint> keypoints_;
 };
 
 // One damped Gauss-Newton step on `level`, accepted only if the cost falls;
@@ -511,6 +548,7 @@ FlowTracker::FlowTracker(const BodyShape& shape, const CameraModel& camera, doub
   if (settings.pyramid_levels < 1 || settings.iterations_per_level < 1)
     throw InputError("tracking: pyramid levels and iterations must be at least 1");
   work_camera_ = camera_frame_of(work_scale < 1.0 ? camera.scaled(work_scale) : camera);
+  camera_width_ = camera.width;
 }
 
 TrackerFrame FlowTracker::prepare(const cv::Mat& image, const cv::Mat& mask) const {
@@ -567,6 +605,14 @@ void FlowTracker::reset(const TrackerFrame& frame, const BodyPose& pose) {
   started_ = true;
 }
 
+BodyKeypoints FlowTracker::prepare_keypoints(const BodyKeypoints& keypoints) const {
+  // The same pixel-centre convention as the scaled image: x' = (x + 0.5) s - 0.5.
+  BodyKeypoints out = keypoints;
+  const double s = static_cast<double>(work_camera_.width) / camera_width_;
+  for (Eigen::Vector2d& p : out.pixel) p = (p.array() + 0.5) * s - 0.5;
+  return out;
+}
+
 double FlowTracker::silhouette_iou(const BodyPose& pose, const TrackerFrame& frame) const {
   if (frame.mask.empty()) return 0.0;
   const ModelImage img = render_model(shape_, forward_kinematics(shape_, pose), work_camera_, false);
@@ -594,9 +640,11 @@ TrackStep FlowTracker::track(const TrackerFrame& frame, const BodyPose* detectio
   objective.flow = select_flow_points(shape_, surface, pose_, work_camera_, previous_views, previous_mask_);
   if (silhouette) objective.set_mask(frame.mask);
   if (detection) objective.set_detection(*detection, detection_confidence);
+  if (frame.keypoints && cfg.keypoint_weight > 0) objective.set_keypoints(*frame.keypoints);
 
   TrackStep step;
   step.detection_used = objective.uses_detection();
+  step.keypoint_points = objective.keypoint_count();
   BodyPose pose = start_pose;
   for (int l = levels - 1; l >= 0; --l) {
     for (int it = 0; it < cfg.iterations_per_level; ++it) {

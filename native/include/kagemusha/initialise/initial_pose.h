@@ -13,6 +13,7 @@
 #include "kagemusha/initialise/centre_lines.h"
 #include "kagemusha/initialise/part_ekf.h"
 #include "kagemusha/initialise/silhouette_database.h"
+#include "kagemusha/keypoints/body_keypoints.h"
 #include "kagemusha/model/body_model.h"
 
 namespace kagemusha {
@@ -47,6 +48,18 @@ struct InitialPoseSettings {
   bool facing_alternative = true;
   int alternative_search = 48;
   double alternative_tolerance = 0.12;
+  // With the frame's keypoints (keypoints/body_keypoints.h): the refined
+  // pose, its alternative and the depth-mirrored twin of each (the other leg
+  // forward, the same outline) are refined alike and the one whose limb
+  // joints project closest to the keypoints is kept: the silhouette cannot
+  // tell them apart, the keypoints know left from right.
+  bool use_keypoints = true;
+  double keypoint_min_visibility = 0.5;
+  double keypoint_twin_margin = 0.01;  // person heights a twin must be closer by to be kept
+  // The keypoints' bone lines also join each part's candidate lines in the
+  // EKF (the plane through the camera and the line between two keypoints is
+  // the patent's measurement exactly: the bone lies in it).
+  bool keypoint_lines = true;
 };
 
 struct PartEstimate {
@@ -79,11 +92,35 @@ struct InitialPose {
   double iou_alternative = 0.0;
   double alternative_match_distance = 0.0;
   bool facing_swapped = false;  // resolve_facing took the alternative
+  // Mean distance of the limb joints' projections from the keypoints, in
+  // person heights (capped at 0.25 a joint); -1 without keypoints.
+  double keypoint_error = -1.0;
+  double alternative_keypoint_error = -1.0;
+  bool twin_chosen = false;     // the keypoints chose a depth-mirrored twin
+  bool alternative_twin = false;
+  // Keypoint error of each reading weighed: the pose, its alternative (if
+  // any), then their twins in the same order.
+  std::vector<double> reading_keypoint_errors;
 };
 
 // Throws InputError when the mask is empty or the camera does not fit it.
+// `keypoints` (full-resolution pixels), when given, choose among the pose,
+// its alternative and their twins (InitialPoseSettings::use_keypoints).
 InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera, const BodyShape& shape,
-                                  const SilhouetteDatabase& database, const InitialPoseSettings& settings = {});
+                                  const SilhouetteDatabase& database, const InitialPoseSettings& settings = {},
+                                  const BodyKeypoints* keypoints = nullptr);
+
+// The pose's depth-mirrored twin for a camera at the origin (camera frame):
+// the joints reflected through the plane across the ray to the hips, left and
+// right exchanged, and the body model fitted to them. From the side it is the
+// same walk with the other leg forward; its silhouette is nearly the same.
+BodyPose depth_mirrored_twin(const BodyShape& shape, const BodyPose& pose);
+
+// Mean distance of a pose's limb joints, projected by `camera` (camera
+// frame), from their keypoints, as a share of `person_height_px` (each joint
+// capped at 0.25); -1 when fewer than 4 keypoints are visible enough.
+double keypoint_error(const BodyShape& shape, const BodyPose& pose, const CameraModel& camera,
+                      const BodyKeypoints& keypoints, double person_height_px, double min_visibility);
 
 // The body's forward direction (its z) projected onto the horizontal plane
 // of `up`, normalised; zero when the body lies along `up`.

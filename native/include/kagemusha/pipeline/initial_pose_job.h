@@ -8,6 +8,7 @@
 #include <array>
 #include <filesystem>
 #include <functional>
+#include <optional>
 #include <string>
 
 #include <nlohmann/json.hpp>
@@ -32,6 +33,9 @@ struct ClipInitialPoseOptions {
   int length_rounds = 1;        // estimate lengths, re-estimate poses; this many times (a second round: -1 mm)
   bool resolve_facing = true;   // choose front/back by continuity over the clip
   InitialPoseSettings settings;
+  // Each frame's keypoints (full-resolution pixels), in the order of
+  // `frames`; empty, or nullopt for a frame: none (the silhouette alone).
+  std::vector<std::optional<BodyKeypoints>> keypoints;
 };
 
 struct ClipInitialPose {
@@ -75,6 +79,8 @@ struct InitialPoseJobReport {
   std::array<double, kPartCount> length_scale{};
   int length_frames = 0;
   int facing_swaps = 0;
+  int keypoint_frames = 0;              // frames whose keypoints chose among the readings
+  int twins_chosen = 0;                 // of them, those that kept a depth-mirrored twin
   nlohmann::json to_json() const;
   nlohmann::json length_scale_json() const;
 };

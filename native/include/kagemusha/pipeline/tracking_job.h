@@ -47,6 +47,7 @@ struct TrackingJobReport {
   double frames_per_second = 0.0;      // tracked frames over the whole stage
   double work_scale = 1.0;
   int detections_used = 0;             // frames whose initial pose passed the gate and pulled the track
+  int keypoint_frames = 0;             // frames whose keypoints (the keypoint stage's) pulled the track
   double width_iou_before = 0.0, width_iou_after = 0.0;  // silhouette agreement the width fit gained
   nlohmann::json to_json() const;
 };

@@ -11,6 +11,7 @@
 
 #include "kagemusha/acquire/camera.h"
 #include "kagemusha/acquire/video_source.h"
+#include "kagemusha/keypoints/body_keypoints.h"
 
 namespace kagemusha {
 
@@ -35,6 +36,7 @@ struct TakeFrame {
   int index = 0;                 // source frame number
   std::string mask;              // path relative to the take folder, "" if none
   std::optional<nlohmann::json> pose;  // pose parameters; schema in docs/take-format.md
+  std::optional<BodyKeypoints> keypoints;  // the keypoint stage's 2D joints (optional field)
   FrameQuality quality;
 };
 

@@ -15,11 +15,13 @@
 // The tracker works in the camera's frame (x_cam = pose coordinates) and at a
 // fixed working scale chosen by the caller, so that every frame of a segment
 // is compared at the same resolution.
+#include <optional>
 #include <vector>
 
 #include <opencv2/core.hpp>
 
 #include "kagemusha/acquire/camera.h"
+#include "kagemusha/keypoints/body_keypoints.h"
 #include "kagemusha/model/body_model.h"
 
 namespace kagemusha {
@@ -54,12 +56,21 @@ struct TrackerSettings {
   double predict = 0.0;
   // Weight of the learned joint-angle prior (model/pose_prior.h; 0: off).
   double pose_prior_weight = 0.0;
+  // Learned 2D keypoints (keypoints/keypoint_detector.h), where the frame has
+  // them: each limb joint's projection is pulled towards its keypoint, which
+  // knows left from right where the silhouette cannot. Noise in working pixels
+  // (the network is good to 2-3 % of the body's height, 6-10 px of the 320 px
+  // working size); keypoints the network believes hidden are not used.
+  double keypoint_weight = 1.0;     // 0: off
+  double keypoint_sigma = 8.0;
+  double keypoint_min_visibility = 0.5;
 };
 
-// One frame ready for tracking: grey image and mask at the working scale.
+// One frame ready for tracking: grey image, mask and keypoints at the working scale.
 struct TrackerFrame {
   cv::Mat grey;  // CV_8U
   cv::Mat mask;  // CV_8U 0/255; empty when the frame has no mask
+  std::optional<BodyKeypoints> keypoints;  // working-scale pixels (FlowTracker::prepare_keypoints)
 };
 
 struct TrackStep {
@@ -68,6 +79,7 @@ struct TrackStep {
   bool detection_used = false;  // the frame's own initial pose passed the gate
   int flow_points = 0;      // brightness rows used at the finest level
   int outline_points = 0;   // silhouette rows used at the finest level
+  int keypoint_points = 0;  // keypoints that pulled the limb joints
   double flow_residual = 0.0;  // median absolute brightness residual, grey levels
 };
 
@@ -81,6 +93,8 @@ class FlowTracker {
   // Scale a full-resolution frame (BGR or grey) and its mask to the working size.
   TrackerFrame prepare(const cv::Mat& image, const cv::Mat& mask) const;
   cv::Mat prepare_mask(const cv::Mat& mask) const;
+  // Full-resolution keypoints to the working scale.
+  BodyKeypoints prepare_keypoints(const BodyKeypoints& keypoints) const;
 
   // Start (or restart) at `frame` with a known pose (camera frame).
   void reset(const TrackerFrame& frame, const BodyPose& pose);
@@ -110,6 +124,7 @@ class FlowTracker {
 
   BodyShape shape_;
   CameraModel work_camera_;
+  int camera_width_ = 0;      // of the full-resolution camera
   TrackerSettings settings_;
   BodyPose pose_;
   Eigen::VectorXd velocity_;  // last frame's change of the pose vector

@@ -1,0 +1,27 @@
+#pragma once
+// 2D body keypoints of one frame, as a keypoint network gives them
+// (keypoints/keypoint_detector.h), and how they map onto the body model's
+// joints. Plain data: the take stores them per frame.
+#include <array>
+#include <string>
+
+#include <Eigen/Core>
+
+namespace kagemusha {
+
+struct BodyKeypoints {
+  static constexpr int kCount = 33;             // BlazePose's landmarks, in its order
+  std::array<Eigen::Vector2d, kCount> pixel{};  // full-frame pixels (OpenCV convention)
+  std::array<double, kCount> visibility{};      // 0..1: the network's belief the point is in view
+  double presence = 0.0;                        // 0..1: a person fills the crop
+};
+
+// BlazePose's landmark names ("nose", "left_shoulder", ...), in its order.
+const std::array<std::string, BodyKeypoints::kCount>& keypoint_names();
+
+// The keypoint that marks a CMU joint (index into cmu_joint_names()), or -1
+// where there is none: the 12 limb joints have one (shoulder, elbow, wrist,
+// hip, knee, ankle); Head and Neck (bone heads inside the neck) do not.
+int keypoint_of_cmu_joint(int cmu_joint);
+
+}  // namespace kagemusha
