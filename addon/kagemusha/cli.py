@@ -108,9 +108,24 @@ def cmd_init(args):
         refine_lengths=not args.standard_limbs,
         resolve_facing=not args.no_facing,
         pose_prior=args.pose_prior,
+        keypoints=not args.no_keypoints,
         progress=ProgressLine(not args.quiet),
     )
     print(json.dumps({"take": os.path.abspath(args.output or args.take), **report}, indent=1))
+    return 0
+
+
+def cmd_keypoints(args):
+    native = _native()
+    model = args.model or native.keypoint_model()
+    if not model:
+        sys.stderr.write("kagemusha: no keypoint model is installed; run tools/setup_keypoints.py "
+                         "(it fetches BlazePose from npm once) or give --model ONNX\n")
+        return EXIT_BAD_INPUT
+    report = native.detect_take_keypoints(os.path.abspath(args.take),
+                                          output=os.path.abspath(args.output) if args.output else "",
+                                          model=model, progress=ProgressLine(not args.quiet))
+    print(json.dumps({"take": os.path.abspath(args.output or args.take), "model": model, **report}, indent=1))
     return 0
 
 
@@ -120,6 +135,8 @@ def _tracker_settings(args):
         settings["use_silhouette"] = False
     if getattr(args, "pose_prior", 0.0):
         settings["pose_prior_weight"] = args.pose_prior
+    if getattr(args, "no_keypoints", False):
+        settings["keypoint_weight"] = 0.0
     return settings
 
 
@@ -142,11 +159,14 @@ def cmd_capture(args):
     native = _native()
     silhouettes = {"frames": args.frames or "", "clean_plate": args.clean_plate or "", "mattes": args.mattes or "",
                    "calibration": args.calib or "", "camera": args.camera or "", "mode": args.mode}
-    init = {"database": args.database or "", "height": args.height or 0.0}
+    init = {"database": args.database or "", "height": args.height or 0.0, "keypoints": not args.no_keypoints}
     reports = capture.capture(native, args.video, args.output, silhouettes=silhouettes, init=init,
-                              track=_track_options(args), progress=ProgressLine(not args.quiet))
+                              track=_track_options(args), progress=ProgressLine(not args.quiet),
+                              keypoints=not args.no_keypoints)
     for warning in reports["silhouettes"].get("warnings", []):
         sys.stderr.write(f"kagemusha: note: {warning}\n")
+    if reports["keypoints"].get("skipped") == capture.NO_KEYPOINT_MODEL:
+        sys.stderr.write(f"kagemusha: note: {capture.NO_KEYPOINT_MODEL}\n")
     print(json.dumps(take_summary(native.read_take(reports["take"])) | {"take": reports["take"]}, indent=1))
     return 0
 
@@ -389,8 +409,17 @@ def build_parser():
     p.add_argument("--pose-prior", type=float, default=0.0, metavar="WEIGHT",
                    help="among the database's best matches, also prefer joint angles people take (the learned "
                         "prior; 0.02 is a good weight; default 0: off): docs/initial-pose.md")
+    p.add_argument("--no-keypoints", action="store_true",
+                   help="ignore the take's keypoints (default: they choose among the readings and join the EKF)")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=cmd_init)
+
+    p = verbs.add_parser("keypoints", help="the person's 2D joints in every masked frame (optional learned model)")
+    p.add_argument("take")
+    p.add_argument("-o", "--output", help="write a new take here instead of replacing TAKE")
+    p.add_argument("--model", metavar="ONNX", help="keypoint model (default: the one setup_keypoints.py made)")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(run=cmd_keypoints)
 
     p = verbs.add_parser("track", help="follow the initial pose through the take (model-based optical flow)")
     p.add_argument("take")
@@ -520,6 +549,9 @@ def _add_track_arguments(p):
                    help="draw the joint angles one view leaves open towards those of everyday motion capture "
                         "(a learned prior; 10 is a good weight; default 0: off). Helps walking, hurts fast "
                         "unusual motion (dance, martial arts): see docs/tracking.md")
+    p.add_argument("--no-keypoints", action="store_true",
+                   help="without the learned keypoints (default: used where the take has them; capture finds "
+                        "them when tools/setup_keypoints.py has installed the model)")
 
 
 def main(argv):

@@ -11,6 +11,7 @@ add_executable(kagemusha_tests
   test_body_mesh.cpp
   test_texture.cpp
   test_physics.cpp
+  test_keypoints.cpp
 )
 target_link_libraries(kagemusha_tests PRIVATE kagemusha_core GTest::gtest GTest::gtest_main)
 target_compile_options(kagemusha_tests PRIVATE ${KAGEMUSHA_WARNINGS})

@@ -45,6 +45,7 @@ settings.mask_mode = "fast"
 settings.frames = frames
 settings.smoothing = 2.0
 settings.pose_prior = 10.0
+settings.use_keypoints = False
 result = bpy.ops.kagemusha.capture()
 assert result == {"FINISHED"}, result
 assert os.path.isfile(os.path.join(take, "take.json")), "no take written"
@@ -53,6 +54,9 @@ import json  # noqa: E402
 stage = [s for s in json.load(open(os.path.join(take, "take.json")))["stages"] if s["name"] == "tracking"][0]
 assert stage["settings"]["smoothing"] == 2.0, stage["settings"]
 assert stage["settings"]["pose_prior_weight"] == 10.0, stage["settings"]
+assert stage["settings"]["keypoint_weight"] == 0.0, stage["settings"]
+stage_names = [s["name"] for s in json.load(open(os.path.join(take, "take.json")))["stages"]]
+assert "keypoints" not in stage_names, stage_names
 masks = [s for s in json.load(open(os.path.join(take, "take.json")))["stages"] if s["name"] == "silhouettes"][0]
 assert masks["settings"]["mode_requested"] == "fast" and masks["settings"]["clean_plate"] == plate, masks["settings"]
 print("CAPTURE OK")

@@ -22,12 +22,16 @@ def _capture_work(native, settings):
                    "clean_plate": bpy.path.abspath(settings.clean_plate_path) if settings.clean_plate_path else "",
                    "mode": settings.mask_mode}
 
-    track = {"smoothing": settings.smoothing}
+    track = {"smoothing": settings.smoothing, "settings": {}}
     if settings.pose_prior > 0:
-        track["settings"] = {"pose_prior_weight": settings.pose_prior}
+        track["settings"]["pose_prior_weight"] = settings.pose_prior
+    if not settings.use_keypoints:
+        track["settings"]["keypoint_weight"] = 0.0
+    init = {"keypoints": settings.use_keypoints}
 
     def work(progress):
-        return capture.capture(native, video, take, silhouettes=silhouettes, track=track, progress=progress)
+        return capture.capture(native, video, take, silhouettes=silhouettes, init=init, track=track,
+                               progress=progress, keypoints=settings.use_keypoints)
 
     return work, video, take
 

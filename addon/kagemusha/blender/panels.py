@@ -61,6 +61,7 @@ class KAGEMUSHA_PT_capture(_NeedsNative, bpy.types.Panel):
         row = layout.row(align=True)
         row.prop(settings, "smoothing")
         row.prop(settings, "pose_prior")
+        layout.prop(settings, "use_keypoints")
         layout.prop(settings, "take_dir")
         layout.operator("kagemusha.capture", icon="RENDER_ANIMATION")
         layout.operator("kagemusha.import_take", icon="OUTLINER_OB_ARMATURE")

@@ -52,6 +52,11 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
         name="Pose Prior", description="Draw the joint angles one camera cannot see (limbs turned towards or away "
         "from it) towards those of everyday motion capture (0: off; 10 helps walking, hurts dance and martial arts)",
         default=0.0, min=0.0, max=100.0)
+    use_keypoints: bpy.props.BoolProperty(
+        name="Keypoints", description="Find the person's labelled 2D joints with the keypoint network and let them "
+        "choose the initial poses and pull the track (tells the left leg from the right one; needs the model "
+        "tools/setup_keypoints.py installs, else capture runs on the silhouette alone)",
+        default=True)
 
     # Motion: edits
     edit_file: bpy.props.StringProperty(
