@@ -121,7 +121,8 @@ void bind_initialise(py::module_& m) {
   m.def(
       "estimate_take_initial_pose",
       [](const fs::path& take, const fs::path& output, const std::string& database, double height, int stride,
-         double confident, bool run_ekf, bool refine_lengths, bool resolve_facing, double pose_prior,
+         double confident, bool run_ekf, bool refine_lengths, bool resolve_facing, double pose_prior, bool keypoints,
+         bool keypoint_lines, bool keypoint_fit, double keypoint_twin_margin, double keypoint_agreement,
          const py::object& progress) {
         InitialPoseJobOptions o;
         o.take = take;
@@ -134,6 +135,11 @@ void bind_initialise(py::module_& m) {
         o.clip.refine_lengths = refine_lengths;
         o.clip.resolve_facing = resolve_facing;
         o.settings.prior_weight = pose_prior;
+        o.settings.use_keypoints = keypoints;
+        o.settings.keypoint_lines = keypoint_lines;
+        o.settings.keypoint_fit = keypoint_fit;
+        o.settings.keypoint_twin_margin = keypoint_twin_margin;
+        o.settings.keypoint_agreement = keypoint_agreement;
         const InitialPoseJobReport report =
             python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_initial_pose_job(o, cb); });
         return json_to_python(report.to_json());
@@ -141,9 +147,14 @@ void bind_initialise(py::module_& m) {
       py::arg("take"), py::arg("output") = "", py::arg("database") = "", py::arg("height") = 0.0,
       py::arg("stride") = 1, py::arg("confident") = InitialPoseJobOptions{}.confident, py::arg("run_ekf") = true,
       py::arg("refine_lengths") = true, py::arg("resolve_facing") = true,
-      py::arg("pose_prior") = InitialPoseSettings{}.prior_weight, py::arg("progress") = nullptr,
+      py::arg("pose_prior") = InitialPoseSettings{}.prior_weight, py::arg("keypoints") = true,
+      py::arg("keypoint_lines") = InitialPoseSettings{}.keypoint_lines,
+      py::arg("keypoint_fit") = InitialPoseSettings{}.keypoint_fit,
+      py::arg("keypoint_twin_margin") = InitialPoseSettings{}.keypoint_twin_margin,
+      py::arg("keypoint_agreement") = InitialPoseSettings{}.keypoint_agreement, py::arg("progress") = nullptr,
       "Initial pose of every frame of a take (silhouette database + EKF, the person's height and limb lengths, "
-      "front/back by continuity); rewrites the take (or writes output).");
+      "front/back by continuity; the frames' keypoints, where the take has them, choose among the readings and "
+      "join the EKF's lines); rewrites the take (or writes output).");
   m.def(
       "set_take_frame_pose",
       [](const fs::path& take, int frame, const py::object& pose) {
@@ -183,6 +194,33 @@ void bind_initialise(py::module_& m) {
       },
       py::arg("pose"), py::arg("shape") = py::none(), "The 14 CMU-named joints of a pose (its frame).");
   m.def("cmu_joint_names", &cmu_joint_names);
+  m.def(
+      "fit_pose_to_keypoints",
+      [](const py::object& pose, const CameraModel& camera, const py::object& keypoints, const py::object& shape,
+         double person_height_px, double min_visibility, int iterations) {
+        const BodyShape s = shape_arg(shape);
+        const BodyPose start = pose_world_to_camera(pose_from_json(python_to_json(pose), "pose"), camera);
+        const BodyKeypoints k = keypoints_from_json(python_to_json(keypoints), "keypoints");
+        const CameraModel frame = camera_frame_of(camera);
+        BodyPose fitted;
+        double before = 0, after = 0;
+        {
+          py::gil_scoped_release release;
+          fitted = fit_pose_to_keypoints(s, start, frame, k, person_height_px, min_visibility, iterations);
+          before = keypoint_error(s, start, frame, k, person_height_px, min_visibility);
+          after = keypoint_error(s, fitted, frame, k, person_height_px, min_visibility);
+        }
+        py::dict d;
+        d["pose"] = json_to_python(pose_to_json(pose_camera_to_world(fitted, camera)));
+        d["error_before"] = before;
+        d["error_after"] = after;
+        return d;
+      },
+      py::arg("pose"), py::arg("camera"), py::arg("keypoints"), py::arg("shape") = py::none(),
+      py::arg("person_height_px") = 0.0, py::arg("min_visibility") = InitialPoseSettings{}.keypoint_min_visibility,
+      py::arg("iterations") = 10,
+      "A pose (the camera's world frame) fitted onto a frame's keypoints (full-resolution pixels), held near where it "
+      "starts; with the keypoint error (share of person_height_px) before and after.");
   m.def(
       "render_model_mask",
       [](const py::object& pose, const CameraModel& camera, const py::object& shape) {
@@ -276,7 +314,7 @@ void bind_initialise(py::module_& m) {
       "initialise_clip",
       [](const std::vector<std::filesystem::path>& masks, const CameraModel& camera, const SilhouetteDatabase& db,
          const std::vector<int>& frames, double height, double confident, bool refine_lengths, bool resolve_facing,
-         double pose_prior, const py::object& keypoints, bool keypoint_lines) {
+         double pose_prior, const py::object& keypoints, bool keypoint_lines, bool keypoint_fit) {
         if (!frames.empty() && frames.size() != masks.size()) throw py::value_error("one frame number per mask");
         std::vector<int> numbers = frames;
         if (numbers.empty())
@@ -288,6 +326,7 @@ void bind_initialise(py::module_& m) {
         o.resolve_facing = resolve_facing;
         o.settings.prior_weight = pose_prior;
         o.settings.keypoint_lines = keypoint_lines;
+        o.settings.keypoint_fit = keypoint_fit;
         if (!keypoints.is_none()) {
           for (const py::handle& k : keypoints)
             o.keypoints.push_back(k.is_none() ? std::nullopt
@@ -317,6 +356,7 @@ void bind_initialise(py::module_& m) {
       py::arg("refine_lengths") = true, py::arg("resolve_facing") = true,
       py::arg("pose_prior") = InitialPoseSettings{}.prior_weight, py::arg("keypoints") = py::none(),
       py::arg("keypoint_lines") = InitialPoseSettings{}.keypoint_lines,
+      py::arg("keypoint_fit") = InitialPoseSettings{}.keypoint_fit,
       "Initial poses of a clip's masks (PNG files, time order): per-frame match + EKF, height from the floor, limb "
       "lengths from the silhouettes, front/back by continuity. Poses and joints in the camera's world frame.");
 }

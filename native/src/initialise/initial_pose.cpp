@@ -322,7 +322,25 @@ void choose_by_keypoints(InitialPose& out, const BodyKeypoints& kp, const cv::Ma
   const Reading* other = nullptr;
   for (const Reading& r : readings)
     if (horizontal_facing(r.refined, up).dot(facing) < 0 && (!other || better(r, *other))) other = &r;
-  const Reading chosen = *best;
+  // Where no reading agrees with the keypoints (a pose the database does not
+  // hold), they cannot say which reading is right: the silhouette's stays.
+  if (best->keypoint_error > settings.keypoint_agreement) {
+    out.keypoint_error = readings.front().keypoint_error;
+    return;
+  }
+  Reading chosen = *best;
+  if (settings.keypoint_fit) {
+    // The reading fitted onto the keypoints, kept where the silhouette still agrees.
+    const BodyPose fitted = fit_pose_to_keypoints(shape, chosen.refined, work_camera, kp, height_px,
+                                                  settings.keypoint_min_visibility);
+    const double iou = silhouette_iou(shape, fitted, work_camera, work_mask);
+    const double error = keypoint_error(shape, fitted, work_camera, kp, height_px, settings.keypoint_min_visibility);
+    if (error >= 0 && error < chosen.keypoint_error && iou >= chosen.iou - settings.keypoint_fit_iou_loss) {
+      chosen.refined = fitted;
+      chosen.iou = iou;
+      chosen.keypoint_error = error;
+    }
+  }
   if (other) {
     out.has_alternative = true;
     out.alternative_matched = other->matched;
@@ -378,6 +396,47 @@ double keypoint_error(const BodyShape& shape, const BodyPose& pose, const Camera
     ++count;
   }
   return count >= 4 ? sum / count : -1.0;
+}
+
+BodyPose fit_pose_to_keypoints(const BodyShape& shape, const BodyPose& start, const CameraModel& camera,
+                               const BodyKeypoints& keypoints, double person_height_px, double min_visibility,
+                               int iterations) {
+  if (person_height_px <= 0) return start;
+  const double sigma = 0.02 * person_height_px, huber = 1.5;
+  // Inverse variances of the change from the start: the placement and the
+  // trunk barely, the limbs freely (each limb's bone length fixes how far it
+  // reaches; which way along the ray it goes stays the start's).
+  Eigen::VectorXd damping = Eigen::VectorXd::Constant(kPoseParameterCount, 1.0 / (0.6 * 0.6));
+  damping.head<3>().setConstant(1.0 / (0.03 * 0.03));
+  damping.segment<3>(3).setConstant(1.0 / (0.3 * 0.3));
+  BodyPose pose = start;
+  for (int it = 0; it < iterations; ++it) {
+    const Kinematics kin = forward_kinematics(shape, pose);
+    const std::vector<Eigen::Vector3d> joints = cmu_joints(shape, kin);
+    Eigen::MatrixXd H = damping.asDiagonal();
+    Eigen::VectorXd g = damping.cwiseProduct(pose_difference(pose, start));
+    int used = 0;
+    for (int j = 0; j < static_cast<int>(joints.size()); ++j) {
+      const int k = keypoint_of_cmu_joint(j);
+      if (k < 0 || keypoints.visibility[static_cast<size_t>(k)] < min_visibility) continue;
+      const Eigen::Vector3d& X = joints[static_cast<size_t>(j)];
+      if (X.z() <= 0.05) continue;
+      Eigen::Matrix<double, 2, 3> Jp;
+      const Eigen::Vector2d r = camera.project_camera_point(X, &Jp) - keypoints.pixel[static_cast<size_t>(k)];
+      const Eigen::MatrixXd J = Jp * point_jacobian(pose, kin, part_carrying_cmu_joint(j), X, true);
+      const double u = r.norm() / sigma;
+      const double w = (u <= huber ? 1.0 : huber / u) / (sigma * sigma);
+      H += w * J.transpose() * J;
+      g += w * J.transpose() * r;
+      ++used;
+    }
+    if (used < 4) return start;
+    const Eigen::VectorXd delta = H.ldlt().solve(-g);
+    if (!delta.allFinite()) break;
+    pose = clamp_to_limits(apply_pose_step(pose, delta));
+    if (delta.norm() < 1e-6) break;
+  }
+  return pose;
 }
 
 int resolve_facing(std::vector<InitialPose*>& estimates, const std::vector<int>& frames, const CameraModel& camera) {

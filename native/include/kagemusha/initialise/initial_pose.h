@@ -56,10 +56,19 @@ struct InitialPoseSettings {
   bool use_keypoints = true;
   double keypoint_min_visibility = 0.5;
   double keypoint_twin_margin = 0.01;  // person heights a twin must be closer by to be kept
+  // The keypoints choose only where a reading agrees with them this well
+  // (mean joint distance, person heights; right readings of the ground truth
+  // are 0.02-0.04 off): if none does, the silhouette's own reading stays.
+  double keypoint_agreement = 0.06;
   // The keypoints' bone lines also join each part's candidate lines in the
   // EKF (the plane through the camera and the line between two keypoints is
   // the patent's measurement exactly: the bone lies in it).
   bool keypoint_lines = true;
+  // Then the kept reading is fitted onto the keypoints (fit_pose_to_keypoints)
+  // where that does not cost more than `keypoint_fit_iou_loss` of silhouette
+  // agreement: the database's poses are a few hundred, people's are not.
+  bool keypoint_fit = false;
+  double keypoint_fit_iou_loss = 0.03;
 };
 
 struct PartEstimate {
@@ -121,6 +130,15 @@ BodyPose depth_mirrored_twin(const BodyShape& shape, const BodyPose& pose);
 // capped at 0.25); -1 when fewer than 4 keypoints are visible enough.
 double keypoint_error(const BodyShape& shape, const BodyPose& pose, const CameraModel& camera,
                       const BodyKeypoints& keypoints, double person_height_px, double min_visibility);
+
+// The pose moved so its limb joints project onto their keypoints
+// (Gauss-Newton through the chain's Jacobian, Huber with 2 % of the person's
+// height as the keypoints' noise), held near `start` - the silhouette's
+// reading, whose placement and limb depths the keypoints cannot see - and
+// inside the joint limits.
+BodyPose fit_pose_to_keypoints(const BodyShape& shape, const BodyPose& start, const CameraModel& camera,
+                               const BodyKeypoints& keypoints, double person_height_px, double min_visibility,
+                               int iterations = 10);
 
 // The body's forward direction (its z) projected onto the horizontal plane
 // of `up`, normalised; zero when the body lies along `up`.
