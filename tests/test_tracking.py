@@ -57,14 +57,17 @@ def test_capture_tracks_every_frame_and_reports_it(native, captured, clip):
     take, summary = captured
     manifest = native.read_take(take)
     assert native.validate_take(take) == []
-    assert [s["name"] for s in manifest["stages"]] == ["silhouettes", "initial_pose", "tracking", "texture"]
+    # The keypoint stage runs where its model is installed (the README's set-up installs it).
+    stages = ["silhouettes"] + (["keypoints"] if native.keypoint_model() else []) + ["initial_pose", "tracking",
+                                                                                     "texture"]
+    assert [s["name"] for s in manifest["stages"]] == stages
     posed = [f for f in manifest["frames"] if f.get("pose")]
     assert len(posed) == len(manifest["frames"]) == 60
     assert all(f["pose"]["source"] == "flow" and 0.0 <= f["pose"]["confidence"] <= 1.0 for f in posed)
     assert all("initial" in f["pose"] for f in posed)  # the initial pose is kept beside the tracked one
     tracking = summary["tracking"]
     assert tracking["tracked_frames"] == 60 and tracking["anchor_frame"] is not None
-    assert set(summary["stage_seconds"]) == {"silhouettes", "initial_pose", "tracking", "texture"}
+    assert set(summary["stage_seconds"]) == set(stages)
     assert manifest["body_model"]["widths_source"] == "tracking"
 
 

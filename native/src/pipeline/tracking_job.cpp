@@ -407,6 +407,9 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
     for (int i = anchor - 1; i >= 0; --i) {
       report_progress(progress, 0.9, "tracking backwards, frame " + std::to_string(take.frames[static_cast<size_t>(i)].index));
       backward.step(static_cast<size_t>(i), before[static_cast<size_t>(i)]);
+      // The widths learn from either pass: an anchor late in the clip leaves
+      // the forward pass too few frames.
+      widths.offer(results[static_cast<size_t>(i)], before[static_cast<size_t>(i)], static_cast<size_t>(i), tracker, rep);
     }
   }
   rep.seconds_track += seconds_since(tb);
