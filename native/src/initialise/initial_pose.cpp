@@ -282,7 +282,8 @@ BodyKeypoints keypoints_at_scale(const BodyKeypoints& keypoints, double scale) {
 // closest that faces the other way the alternative.
 void choose_by_keypoints(InitialPose& out, const BodyKeypoints& kp, const cv::Mat& work_mask,
                          const CameraModel& work_camera, const BodyShape& shape, double scale,
-                         const InitialPoseSettings& settings, const PartLines* keypoint_lines) {
+                         const InitialPoseSettings& settings, const PartLines* keypoint_lines,
+                         const Eigen::Vector3d& up) {
   const double height_px = mask_box(work_mask).height;
   std::vector<Reading> readings;
   readings.push_back({out.matched, out.refined, out.iou_refined, out.match_distance, -1.0, false, out.parts});
@@ -317,7 +318,6 @@ void choose_by_keypoints(InitialPose& out, const BodyKeypoints& kp, const cv::Ma
            b.keypoint_error + (b.twin ? settings.keypoint_twin_margin : 0.0);
   };
   const auto best = std::min_element(readings.begin(), readings.end(), better);
-  const Eigen::Vector3d up = Eigen::Vector3d(0, -1, 0);  // only the sign of the facing's dot product matters
   const Eigen::Vector3d facing = horizontal_facing(best->refined, up);
   const Reading* other = nullptr;
   for (const Reading& r : readings)
@@ -707,7 +707,9 @@ InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera
   out.seconds_ekf = seconds_since(t1);
   if (settings.facing_alternative)
     add_facing_alternative(out, query, work_mask, work_camera, camera, shape, database, scale, settings, lines);
-  if (work_keypoints) choose_by_keypoints(out, *work_keypoints, work_mask, work_camera, shape, scale, settings, lines);
+  if (work_keypoints)
+    choose_by_keypoints(out, *work_keypoints, work_mask, work_camera, shape, scale, settings, lines,
+                        world_up_in_camera(camera));
   out.confidence = frame_confidence(out);
   return out;
 }
