@@ -73,6 +73,8 @@ TrackerSettings tracker_settings(const py::dict& d) {
     else if (k == "keypoint_weight") s.keypoint_weight = value.cast<double>();
     else if (k == "keypoint_sigma") s.keypoint_sigma = value.cast<double>();
     else if (k == "keypoint_min_visibility") s.keypoint_min_visibility = value.cast<double>();
+    else if (k == "world_keypoint_weight") s.world_keypoint_weight = value.cast<double>();
+    else if (k == "world_keypoint_sigma") s.world_keypoint_sigma = value.cast<double>();
     else throw py::key_error("unknown tracker setting '" + k + "'");
   }
   return s;

@@ -68,7 +68,11 @@ TEST(Keypoints, JsonRoundTripAndClearErrors) {
     k.visibility[static_cast<size_t>(i)] = i / 40.0;
   }
   k.presence = 0.97;
+  k.has_world = true;
+  for (int i = 0; i < BodyKeypoints::kCount; ++i) k.world[static_cast<size_t>(i)] = Eigen::Vector3d(0.01 * i, -0.5, 0.2);
   const BodyKeypoints back = keypoints_from_json(keypoints_to_json(k), "t");
+  ASSERT_TRUE(back.has_world);
+  EXPECT_NEAR((back.world[7] - Eigen::Vector3d(0.07, -0.5, 0.2)).norm(), 0.0, 1e-4);
   for (int i = 0; i < BodyKeypoints::kCount; ++i) {
     EXPECT_NEAR((back.pixel[static_cast<size_t>(i)] - k.pixel[static_cast<size_t>(i)]).norm(), 0.0, 1e-3);
     EXPECT_NEAR(back.visibility[static_cast<size_t>(i)], k.visibility[static_cast<size_t>(i)], 1e-3);
@@ -85,6 +89,9 @@ TEST(Keypoints, JsonRoundTripAndClearErrors) {
   } catch (const FormatError& e) {
     EXPECT_EQ(e.field(), "keypoints.points[3]");
   }
+  bad = keypoints_to_json(k);
+  bad["world"][2] = {1, 2};
+  EXPECT_THROW(keypoints_from_json(bad, "take.json"), FormatError);
   bad = keypoints_to_json(k);
   bad["points"].erase(0);
   EXPECT_THROW(keypoints_from_json(bad, "take.json"), FormatError);

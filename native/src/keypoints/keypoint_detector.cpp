@@ -58,8 +58,9 @@ BodyKeypoints KeypointDetector::detect(const cv::Mat& frame_bgr, const cv::Rect&
   const cv::Mat blob = cv::dnn::blobFromImage(crop, 1.0 / 255.0, cv::Size(), cv::Scalar(), /*swapRB=*/true, false);
   impl_->net.setInput(blob, "input");
   std::vector<cv::Mat> outputs;
-  impl_->net.forward(outputs, std::vector<cv::String>{"landmarks", "presence"});
-  if (outputs.size() != 2 || outputs[0].total() != kNetworkLandmarks * kValuesPerLandmark || outputs[1].total() != 1)
+  impl_->net.forward(outputs, std::vector<cv::String>{"landmarks", "presence", "world_landmarks"});
+  if (outputs.size() != 3 || outputs[0].total() != kNetworkLandmarks * kValuesPerLandmark || outputs[1].total() != 1 ||
+      outputs[2].total() != kNetworkLandmarks * 3)
     throw FormatError("keypoint model", "", "unexpected output shapes (is it tools/setup_keypoints.py's model?)");
   const float* v = outputs[0].ptr<float>();
   BodyKeypoints out;
@@ -69,6 +70,10 @@ BodyKeypoints KeypointDetector::detect(const cv::Mat& frame_bgr, const cv::Rect&
     out.visibility[static_cast<size_t>(i)] = sigmoid(p[3]);
   }
   out.presence = outputs[1].ptr<float>()[0];  // the network ends in a sigmoid here
+  const float* w = outputs[2].ptr<float>();
+  for (int i = 0; i < BodyKeypoints::kCount; ++i)
+    out.world[static_cast<size_t>(i)] = Eigen::Vector3d(w[3 * i], w[3 * i + 1], w[3 * i + 2]);
+  out.has_world = true;
   return out;
 }
 

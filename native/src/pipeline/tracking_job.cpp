@@ -311,6 +311,7 @@ nlohmann::json tracking_settings(const TrackingJobOptions& o) {
                     {"pose_prior_weight", o.tracker.pose_prior_weight},
                     {"keypoint_weight", o.tracker.keypoint_weight},
                     {"keypoint_sigma", o.tracker.keypoint_sigma},
+                    {"world_keypoint_weight", o.tracker.world_keypoint_weight},
                     {"refine_widths", o.refine_widths},
                     {"use_detections", o.use_detections},
                     {"pyramid_levels", o.tracker.pyramid_levels},
@@ -377,7 +378,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
       throw VideoError(take.source.path + ": the video ends at frame " + std::to_string(f.index) + ", before the take does");
     const cv::Mat mask = f.mask.empty() ? cv::Mat() : read_mask_png(o.take / f.mask);
     TrackerFrame frame = tracker.prepare(image, mask);
-    if (f.keypoints && o.tracker.keypoint_weight > 0) {
+    if (f.keypoints && (o.tracker.keypoint_weight > 0 || o.tracker.world_keypoint_weight > 0)) {
       frame.keypoints = tracker.prepare_keypoints(*f.keypoints);
       ++rep.keypoint_frames;
     }

@@ -97,7 +97,14 @@ nlohmann::json keypoints_to_json(const BodyKeypoints& keypoints) {
     points.push_back({rounded(keypoints.pixel[k].x(), 1e-3), rounded(keypoints.pixel[k].y(), 1e-3),
                       rounded(keypoints.visibility[k], 1e-3)});
   }
-  return {{"presence", rounded(keypoints.presence, 1e-3)}, {"points", points}};
+  nlohmann::json out = {{"presence", rounded(keypoints.presence, 1e-3)}, {"points", points}};
+  if (keypoints.has_world) {
+    nlohmann::json world = nlohmann::json::array();
+    for (const Eigen::Vector3d& p : keypoints.world)
+      world.push_back({rounded(p.x(), 1e-4), rounded(p.y(), 1e-4), rounded(p.z(), 1e-4)});
+    out["world"] = world;
+  }
+  return out;
 }
 
 BodyKeypoints keypoints_from_json(const nlohmann::json& j, const std::string& origin) {
@@ -117,6 +124,18 @@ BodyKeypoints keypoints_from_json(const nlohmann::json& j, const std::string& or
     if (v < 0 || v > 1) throw FormatError(origin, field, "visibility must be within 0..1");
     out.pixel[static_cast<size_t>(i)] = Eigen::Vector2d(p[0].get<double>(), p[1].get<double>());
     out.visibility[static_cast<size_t>(i)] = v;
+  }
+  if (j.contains("world")) {
+    const nlohmann::json& w = j["world"];
+    if (!w.is_array() || w.size() != BodyKeypoints::kCount)
+      throw FormatError(origin, "keypoints.world", "must be a list of " + std::to_string(BodyKeypoints::kCount) + " [x, y, z]");
+    for (int i = 0; i < BodyKeypoints::kCount; ++i) {
+      const nlohmann::json& p = w[static_cast<size_t>(i)];
+      if (!p.is_array() || p.size() != 3 || !p[0].is_number() || !p[1].is_number() || !p[2].is_number())
+        throw FormatError(origin, "keypoints.world[" + std::to_string(i) + "]", "must be [x, y, z] (metres)");
+      out.world[static_cast<size_t>(i)] = Eigen::Vector3d(p[0].get<double>(), p[1].get<double>(), p[2].get<double>());
+    }
+    out.has_world = true;
   }
   return out;
 }

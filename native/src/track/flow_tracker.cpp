@@ -339,6 +339,28 @@ class FrameObjective {
   }
   int keypoint_count() const { return static_cast<int>(keypoints_.size()); }
 
+  // The limb joints' 3D guesses about the hips, scaled to the start pose's
+  // size (the network's metres are a standard person's).
+  void set_world_keypoints(const BodyKeypoints& keypoints) {
+    world_.clear();
+    if (!keypoints.has_world) return;
+    const std::vector<Eigen::Vector3d> model = hip_relative_joints(shape_, start_);
+    const Eigen::Vector3d hips = 0.5 * (keypoints.world[23] + keypoints.world[24]);
+    double model_size = 0.0, guess_size = 0.0;
+    std::vector<std::pair<int, Eigen::Vector3d>> guesses;
+    for (int j = 0; j < static_cast<int>(model.size()); ++j) {
+      const int k = keypoint_of_cmu_joint(j);
+      if (k < 0) continue;
+      const Eigen::Vector3d g = keypoints.world[static_cast<size_t>(k)] - hips;
+      guesses.push_back({j, g});
+      model_size += model[static_cast<size_t>(j)].norm();
+      guess_size += g.norm();
+    }
+    if (guess_size < 1e-6) return;
+    const double scale = model_size / guess_size;
+    for (auto& [j, g] : guesses) world_.push_back({j, scale * g});
+  }
+
   const Eigen::VectorXd& prior() const { return prior_; }
   const BodyPose& start() const { return start_; }
 
@@ -349,6 +371,7 @@ class FrameObjective {
     add_flow(kin, level, acc);
     add_detection(kin, acc);
     if (cfg_.keypoint_weight > 0) add_keypoints(kin, acc);
+    if (cfg_.world_keypoint_weight > 0) add_world_keypoints(kin, acc);
     if (silhouette_) add_silhouette(kin, acc);
     if (cfg_.pose_prior_weight > 0) add_pose_prior(pose, acc);
     return acc.cost;
@@ -437,6 +460,31 @@ class FrameObjective {
     }
   }
 
+  // The 3D guesses: each limb joint minus the hips' midpoint, one row per axis.
+  void add_world_keypoints(const Kinematics& kin, Accumulator& acc) {
+    if (world_.empty()) return;
+    const std::vector<Eigen::Vector3d> joints = cmu_joints(shape_, kin);
+    const Eigen::Vector3d hips = 0.5 * (joints[kLeftHip] + joints[kRightHip]);
+    const double sigma = cfg_.world_keypoint_sigma, weight = cfg_.world_keypoint_weight;
+    for (const auto& [j, target] : world_) {
+      const Eigen::Vector3d r = (joints[static_cast<size_t>(j)] - hips) - target;
+      for (int axis = 0; axis < 3; ++axis) {
+        const double u = std::abs(r[axis] / sigma);
+        acc.cost += weight * huber_cost(u, cfg_.huber);
+        if (!acc.ne) continue;
+        const Eigen::Vector3d e = Eigen::Vector3d::Unit(axis);
+        std::array<double, kParams> dense{};
+        const auto accumulate = [&](const SparseRow& row, double factor) {
+          for (int k = 0; k < row.count; ++k) dense[static_cast<size_t>(row.column[k])] += factor * row.value[k];
+        };
+        accumulate(make_row(acc.blocks, part_carrying_cmu_joint(j), joints[static_cast<size_t>(j)], e), 1.0);
+        accumulate(make_row(acc.blocks, Part::kTorso, joints[kLeftHip], e), -0.5);
+        accumulate(make_row(acc.blocks, Part::kTorso, joints[kRightHip], e), -0.5);
+        acc.ne->add_dense(dense, r[axis], weight / (sigma * sigma) * huber_weight(u, cfg_.huber));
+      }
+    }
+  }
+
   // (1) Model outline -> the mask's edge (the signed distance should be 0);
   // each outline point carries its outward image normal, so a point is only
   // pulled to an edge that faces the same way. (2) The mask's edge -> the
@@ -507,6 +555,7 @@ class FrameObjective {
     double weight;          // the network's visibility
   };
   std::vector<Keypoint> keypoints_;
+  std::vector<std::pair<int, Eigen::Vector3d>> world_;  // cmu joint, target about the hips (metres)
 };
 
 // One damped Gauss-Newton step on `level`, accepted only if the cost falls;
@@ -641,6 +690,7 @@ TrackStep FlowTracker::track(const TrackerFrame& frame, const BodyPose* detectio
   if (silhouette) objective.set_mask(frame.mask);
   if (detection) objective.set_detection(*detection, detection_confidence);
   if (frame.keypoints && cfg.keypoint_weight > 0) objective.set_keypoints(*frame.keypoints);
+  if (frame.keypoints && cfg.world_keypoint_weight > 0) objective.set_world_keypoints(*frame.keypoints);
 
   TrackStep step;
   step.detection_used = objective.uses_detection();

@@ -14,6 +14,11 @@ struct BodyKeypoints {
   std::array<Eigen::Vector2d, kCount> pixel{};  // full-frame pixels (OpenCV convention)
   std::array<double, kCount> visibility{};      // 0..1: the network's belief the point is in view
   double presence = 0.0;                        // 0..1: a person fills the crop
+  // The network's own 3D guess of the same points: metres about the hips'
+  // midpoint, axes as the image's (x right, y down, z away from the camera).
+  // A learned prior on depth, good to about 10 cm (docs/keypoints.md).
+  bool has_world = false;
+  std::array<Eigen::Vector3d, kCount> world{};
 };
 
 // BlazePose's landmark names ("nose", "left_shoulder", ...), in its order.

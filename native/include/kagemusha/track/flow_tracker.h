@@ -64,6 +64,13 @@ struct TrackerSettings {
   double keypoint_weight = 1.0;     // 0: off
   double keypoint_sigma = 8.0;
   double keypoint_min_visibility = 0.5;
+  // The network's 3D guess of the same joints (BodyKeypoints::world, about
+  // the hips, scaled to the model's size): what one view does not show - is
+  // the knee in front of the hip or behind it - learned from people. Noise in
+  // metres (it is good to about 10 cm). Off by default: measured, its effect
+  // is within the bench's spread and not of one sign (docs/tracking.md).
+  double world_keypoint_weight = 0.0;
+  double world_keypoint_sigma = 0.10;
 };
 
 // One frame ready for tracking: grey image, mask and keypoints at the working scale.
