@@ -424,23 +424,28 @@ class FrameObjective {
     const std::vector<Eigen::Vector3d> joints = cmu_joints(shape_, kin);
     const Eigen::Vector3d hips = 0.5 * (joints[kLeftHip] + joints[kRightHip]);
     const double sigma = cfg_.detection_sigma;
-    for (size_t j = 0; j < joints.size(); ++j) {
-      const Eigen::Vector3d r = (joints[j] - hips) - detected_[j];
-      for (int axis = 0; axis < 3; ++axis) {
-        const double u = std::abs(r[axis] / sigma);
-        acc.cost += detection_weight_ * huber_cost(u, cfg_.huber);
-        if (!acc.ne) continue;
-        // d(joint - hips): the joint's row minus the mean of the hips' rows.
-        const Eigen::Vector3d e = Eigen::Vector3d::Unit(axis);
-        std::array<double, kParams> dense{};
-        const auto accumulate = [&](const SparseRow& row, double factor) {
-          for (int k = 0; k < row.count; ++k) dense[static_cast<size_t>(row.column[k])] += factor * row.value[k];
-        };
-        accumulate(make_row(acc.blocks, part_carrying_cmu_joint(static_cast<int>(j)), joints[j], e), 1.0);
-        accumulate(make_row(acc.blocks, Part::kTorso, joints[kLeftHip], e), -0.5);
-        accumulate(make_row(acc.blocks, Part::kTorso, joints[kRightHip], e), -0.5);
-        acc.ne->add_dense(dense, r[axis], detection_weight_ / (sigma * sigma) * huber_weight(u, cfg_.huber));
-      }
+    for (size_t j = 0; j < joints.size(); ++j)
+      add_hip_relative(joints, static_cast<int>(j), (joints[j] - hips) - detected_[j], sigma, detection_weight_, acc);
+  }
+
+  // One joint's offset from the hips' midpoint against a target offset
+  // (residual r), each axis one Huber row: d(joint - hips) is the joint's
+  // row minus the mean of the hips' rows.
+  void add_hip_relative(const std::vector<Eigen::Vector3d>& joints, int j, const Eigen::Vector3d& r, double sigma,
+                        double weight, Accumulator& acc) const {
+    for (int axis = 0; axis < 3; ++axis) {
+      const double u = std::abs(r[axis] / sigma);
+      acc.cost += weight * huber_cost(u, cfg_.huber);
+      if (!acc.ne) continue;
+      const Eigen::Vector3d e = Eigen::Vector3d::Unit(axis);
+      std::array<double, kParams> dense{};
+      const auto accumulate = [&](const SparseRow& row, double factor) {
+        for (int k = 0; k < row.count; ++k) dense[static_cast<size_t>(row.column[k])] += factor * row.value[k];
+      };
+      accumulate(make_row(acc.blocks, part_carrying_cmu_joint(j), joints[static_cast<size_t>(j)], e), 1.0);
+      accumulate(make_row(acc.blocks, Part::kTorso, joints[kLeftHip], e), -0.5);
+      accumulate(make_row(acc.blocks, Part::kTorso, joints[kRightHip], e), -0.5);
+      acc.ne->add_dense(dense, r[axis], weight / (sigma * sigma) * huber_weight(u, cfg_.huber));
     }
   }
 
@@ -465,24 +470,9 @@ class FrameObjective {
     if (world_.empty()) return;
     const std::vector<Eigen::Vector3d> joints = cmu_joints(shape_, kin);
     const Eigen::Vector3d hips = 0.5 * (joints[kLeftHip] + joints[kRightHip]);
-    const double sigma = cfg_.world_keypoint_sigma, weight = cfg_.world_keypoint_weight;
-    for (const auto& [j, target] : world_) {
-      const Eigen::Vector3d r = (joints[static_cast<size_t>(j)] - hips) - target;
-      for (int axis = 0; axis < 3; ++axis) {
-        const double u = std::abs(r[axis] / sigma);
-        acc.cost += weight * huber_cost(u, cfg_.huber);
-        if (!acc.ne) continue;
-        const Eigen::Vector3d e = Eigen::Vector3d::Unit(axis);
-        std::array<double, kParams> dense{};
-        const auto accumulate = [&](const SparseRow& row, double factor) {
-          for (int k = 0; k < row.count; ++k) dense[static_cast<size_t>(row.column[k])] += factor * row.value[k];
-        };
-        accumulate(make_row(acc.blocks, part_carrying_cmu_joint(j), joints[static_cast<size_t>(j)], e), 1.0);
-        accumulate(make_row(acc.blocks, Part::kTorso, joints[kLeftHip], e), -0.5);
-        accumulate(make_row(acc.blocks, Part::kTorso, joints[kRightHip], e), -0.5);
-        acc.ne->add_dense(dense, r[axis], weight / (sigma * sigma) * huber_weight(u, cfg_.huber));
-      }
-    }
+    for (const auto& [j, target] : world_)
+      add_hip_relative(joints, j, (joints[static_cast<size_t>(j)] - hips) - target, cfg_.world_keypoint_sigma,
+                       cfg_.world_keypoint_weight, acc);
   }
 
   // (1) Model outline -> the mask's edge (the signed distance should be 0);
