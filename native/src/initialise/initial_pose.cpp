@@ -253,6 +253,7 @@ void add_facing_alternative(InitialPose& out, const NormalisedSilhouette& query,
     out.alternative = settings.run_ekf ? refine_by_ekf(placed, candidates, work_mask, shape, work_camera, scale, settings,
                                                        parts, keypoint_lines)
                                        : placed;
+    out.alternative_parts = parts;
     out.iou_alternative = silhouette_iou(shape, out.alternative, work_camera, work_mask);
     out.alternative_match_distance = m.distance;
     out.has_alternative = true;
@@ -289,7 +290,7 @@ void choose_by_keypoints(InitialPose& out, const BodyKeypoints& kp, const cv::Ma
   readings.push_back({out.matched, out.refined, out.iou_refined, out.match_distance, -1.0, false, out.parts});
   if (out.has_alternative)
     readings.push_back({out.alternative_matched, out.alternative, out.iou_alternative, out.alternative_match_distance,
-                        -1.0, false, {}});
+                        -1.0, false, out.alternative_parts});
   const size_t originals = readings.size();
   for (size_t i = 0; i < originals; ++i) {
     Reading twin;
@@ -349,6 +350,7 @@ void choose_by_keypoints(InitialPose& out, const BodyKeypoints& kp, const cv::Ma
     out.alternative_match_distance = other->match_distance;
     out.alternative_keypoint_error = other->keypoint_error;
     out.alternative_twin = other->twin;
+    out.alternative_parts = other->parts;
   }
   out.matched = chosen.matched;
   out.refined = chosen.refined;
@@ -508,6 +510,7 @@ int resolve_facing(std::vector<InitialPose*>& estimates, const std::vector<int>&
       std::swap(e.match_distance, e.alternative_match_distance);
       std::swap(e.keypoint_error, e.alternative_keypoint_error);
       std::swap(e.twin_chosen, e.alternative_twin);
+      std::swap(e.parts, e.alternative_parts);
       e.facing_swapped = !e.facing_swapped;
       ++swapped;
     }

@@ -98,6 +98,7 @@ struct InitialPose {
   bool has_alternative = false;
   BodyPose alternative;          // refined
   BodyPose alternative_matched;  // as placed, before the EKF
+  std::array<PartEstimate, kPartCount> alternative_parts{};  // its EKF's record
   double iou_alternative = 0.0;
   double alternative_match_distance = 0.0;
   bool facing_swapped = false;  // resolve_facing took the alternative
