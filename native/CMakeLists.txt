@@ -13,6 +13,7 @@ add_library(kagemusha_core STATIC
   src/util/hash.cpp
   src/util/atomic_file.cpp
   src/util/json_fields.cpp
+  src/util/model_files.cpp
   src/acquire/video_source.cpp
   src/acquire/camera.cpp
   src/acquire/calibration_io.cpp

@@ -2,12 +2,12 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdlib>
 
 #include <opencv2/dnn.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "kagemusha/util/errors.h"
+#include "kagemusha/util/model_files.h"
 
 namespace fs = std::filesystem;
 
@@ -29,15 +29,7 @@ struct KeypointDetector::Impl {
 };
 
 KeypointDetector::KeypointDetector(const fs::path& onnx_model) : impl_(std::make_unique<Impl>()) {
-  if (!fs::exists(onnx_model))
-    throw FileError("keypoint model '" + onnx_model.string() + "' does not exist; run tools/setup_keypoints.py");
-  try {
-    impl_->net = cv::dnn::readNetFromONNX(onnx_model.string());
-  } catch (const cv::Exception& e) {
-    throw FormatError(onnx_model.string(), "", std::string("OpenCV cannot load this ONNX model: ") + e.what());
-  }
-  impl_->net.setPreferableBackend(cv::dnn::DNN_BACKEND_OPENCV);
-  impl_->net.setPreferableTarget(cv::dnn::DNN_TARGET_CPU);
+  impl_->net = load_onnx_model(onnx_model, "keypoint model", "tools/setup_keypoints.py");
 }
 
 KeypointDetector::~KeypointDetector() = default;
@@ -78,20 +70,7 @@ BodyKeypoints KeypointDetector::detect(const cv::Mat& frame_bgr, const cv::Rect&
 }
 
 std::optional<fs::path> KeypointDetector::default_model() {
-  if (const char* env = std::getenv("KAGEMUSHA_KEYPOINT_MODEL")) {
-    if (std::string(env).empty()) return std::nullopt;  // explicitly disabled
-    return fs::path(env);
-  }
-  fs::path cache;
-  if (const char* c = std::getenv("KAGEMUSHA_CACHE"))
-    cache = c;
-  else if (const char* home = std::getenv("HOME"))
-    cache = fs::path(home) / ".cache" / "kagemusha";
-  else
-    return std::nullopt;
-  const fs::path model = cache / "models" / "blazepose_landmark_full.onnx";
-  if (fs::exists(model)) return model;
-  return std::nullopt;
+  return installed_model("KAGEMUSHA_KEYPOINT_MODEL", "blazepose_landmark_full.onnx");
 }
 
 }  // namespace kagemusha

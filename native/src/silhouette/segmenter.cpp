@@ -2,12 +2,11 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdlib>
 
 #include <opencv2/dnn.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "kagemusha/util/errors.h"
+#include "kagemusha/util/model_files.h"
 
 namespace fs = std::filesystem;
 
@@ -19,15 +18,7 @@ struct Segmenter::Impl {
 };
 
 Segmenter::Segmenter(const fs::path& onnx_model, int input_size) : impl_(std::make_unique<Impl>()) {
-  if (!fs::exists(onnx_model))
-    throw FileError("segmenter model '" + onnx_model.string() + "' does not exist; run tools/setup_isnet.py");
-  try {
-    impl_->net = cv::dnn::readNetFromONNX(onnx_model.string());
-  } catch (const cv::Exception& e) {
-    throw FormatError(onnx_model.string(), "", std::string("OpenCV cannot load this ONNX model: ") + e.what());
-  }
-  impl_->net.setPreferableBackend(cv::dnn::DNN_BACKEND_OPENCV);
-  impl_->net.setPreferableTarget(cv::dnn::DNN_TARGET_CPU);
+  impl_->net = load_onnx_model(onnx_model, "segmenter model", "tools/setup_isnet.py");
   impl_->input_size = input_size;
 }
 
@@ -51,20 +42,7 @@ cv::Mat Segmenter::probability(const cv::Mat& frame_bgr, const cv::Rect& square_
 }
 
 std::optional<fs::path> Segmenter::default_model() {
-  if (const char* env = std::getenv("KAGEMUSHA_SEGMENTER_MODEL")) {
-    if (std::string(env).empty()) return std::nullopt;  // explicitly disabled
-    return fs::path(env);
-  }
-  fs::path cache;
-  if (const char* c = std::getenv("KAGEMUSHA_CACHE"))
-    cache = c;
-  else if (const char* home = std::getenv("HOME"))
-    cache = fs::path(home) / ".cache" / "kagemusha";
-  else
-    return std::nullopt;
-  const fs::path model = cache / "models" / "isnet_person_fp32.onnx";
-  if (fs::exists(model)) return model;
-  return std::nullopt;
+  return installed_model("KAGEMUSHA_SEGMENTER_MODEL", "isnet_person_fp32.onnx");
 }
 
 cv::Rect square_around(const cv::Rect& box, cv::Size frame, double scale) {
