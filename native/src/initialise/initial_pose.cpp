@@ -270,14 +270,6 @@ struct Reading {
   std::array<PartEstimate, kPartCount> parts{};
 };
 
-BodyKeypoints keypoints_at_scale(const BodyKeypoints& keypoints, double scale) {
-  // The resized mask's pixel-centre convention: x' = (x + 0.5) s - 0.5.
-  BodyKeypoints out = keypoints;
-  if (scale < 1.0)
-    for (Eigen::Vector2d& p : out.pixel) p = (p.array() + 0.5) * scale - 0.5;
-  return out;
-}
-
 // The pose, its facing alternative and the depth-mirrored twin of each,
 // refined alike; the one closest to the keypoints becomes `refined`, the
 // closest that faces the other way the alternative.
@@ -388,12 +380,11 @@ double keypoint_error(const BodyShape& shape, const BodyPose& pose, const Camera
   const std::vector<Eigen::Vector3d> joints = cmu_joints(shape, forward_kinematics(shape, pose));
   double sum = 0.0;
   int count = 0;
-  for (int j = 0; j < static_cast<int>(joints.size()); ++j) {
-    const int k = keypoint_of_cmu_joint(j);
-    if (k < 0 || keypoints.visibility[static_cast<size_t>(k)] < min_visibility) continue;
-    const Eigen::Vector3d& X = joints[static_cast<size_t>(j)];
+  for (const LimbKeypoint& limb : limb_keypoints(keypoints, min_visibility)) {
+    const Eigen::Vector3d& X = joints[static_cast<size_t>(limb.joint)];
     if (X.z() <= 0.05) continue;
-    const double d = (camera.project_camera_point(X) - keypoints.pixel[static_cast<size_t>(k)]).norm() / person_height_px;
+    const double d =
+        (camera.project_camera_point(X) - keypoints.pixel[static_cast<size_t>(limb.point)]).norm() / person_height_px;
     sum += std::min(d, 0.25);  // a keypoint on the wrong limb costs no more than a lost one
     ++count;
   }
@@ -418,14 +409,12 @@ BodyPose fit_pose_to_keypoints(const BodyShape& shape, const BodyPose& start, co
     Eigen::MatrixXd H = damping.asDiagonal();
     Eigen::VectorXd g = damping.cwiseProduct(pose_difference(pose, start));
     int used = 0;
-    for (int j = 0; j < static_cast<int>(joints.size()); ++j) {
-      const int k = keypoint_of_cmu_joint(j);
-      if (k < 0 || keypoints.visibility[static_cast<size_t>(k)] < min_visibility) continue;
-      const Eigen::Vector3d& X = joints[static_cast<size_t>(j)];
+    for (const LimbKeypoint& limb : limb_keypoints(keypoints, min_visibility)) {
+      const Eigen::Vector3d& X = joints[static_cast<size_t>(limb.joint)];
       if (X.z() <= 0.05) continue;
       Eigen::Matrix<double, 2, 3> Jp;
-      const Eigen::Vector2d r = camera.project_camera_point(X, &Jp) - keypoints.pixel[static_cast<size_t>(k)];
-      const Eigen::MatrixXd J = Jp * point_jacobian(pose, kin, part_carrying_cmu_joint(j), X, true);
+      const Eigen::Vector2d r = camera.project_camera_point(X, &Jp) - keypoints.pixel[static_cast<size_t>(limb.point)];
+      const Eigen::MatrixXd J = Jp * point_jacobian(pose, kin, part_carrying_cmu_joint(limb.joint), X, true);
       const double u = r.norm() / sigma;
       const double w = (u <= huber ? 1.0 : huber / u) / (sigma * sigma);
       H += w * J.transpose() * J;
@@ -698,7 +687,8 @@ InitialPose estimate_initial_pose(const cv::Mat& mask, const CameraModel& camera
   std::optional<BodyKeypoints> work_keypoints;
   std::optional<PartLines> keypoint_lines;
   if (keypoints && settings.use_keypoints) {
-    work_keypoints = keypoints_at_scale(*keypoints, scale);
+    // The working mask's scale (never enlarged: at 1 the keypoints stay as they are).
+    work_keypoints = scale < 1.0 ? scaled_keypoints(*keypoints, scale) : *keypoints;
     if (settings.keypoint_lines) keypoint_lines = keypoint_part_lines(*work_keypoints, settings.keypoint_min_visibility);
   }
   const PartLines* lines = keypoint_lines ? &*keypoint_lines : nullptr;

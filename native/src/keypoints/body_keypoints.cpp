@@ -13,11 +13,34 @@ const std::array<std::string, BodyKeypoints::kCount>& keypoint_names() {
   return names;
 }
 
+namespace {
+
+// cmu_joint_names(): Head Neck LeftArm LeftForeArm LeftHand RightArm
+// RightForeArm RightHand LeftUpLeg LeftLeg LeftFoot RightUpLeg RightLeg RightFoot.
+constexpr std::array<int, 14> kKeypointOfCmuJoint{-1, -1, 11, 13, 15, 12, 14, 16, 23, 25, 27, 24, 26, 28};
+
+}  // namespace
+
 int keypoint_of_cmu_joint(int cmu_joint) {
-  // cmu_joint_names(): Head Neck LeftArm LeftForeArm LeftHand RightArm
-  // RightForeArm RightHand LeftUpLeg LeftLeg LeftFoot RightUpLeg RightLeg RightFoot.
-  static constexpr std::array<int, 14> map{-1, -1, 11, 13, 15, 12, 14, 16, 23, 25, 27, 24, 26, 28};
-  return cmu_joint >= 0 && cmu_joint < static_cast<int>(map.size()) ? map[static_cast<size_t>(cmu_joint)] : -1;
+  return cmu_joint >= 0 && cmu_joint < static_cast<int>(kKeypointOfCmuJoint.size())
+             ? kKeypointOfCmuJoint[static_cast<size_t>(cmu_joint)]
+             : -1;
+}
+
+std::vector<LimbKeypoint> limb_keypoints(const BodyKeypoints& keypoints, double min_visibility) {
+  std::vector<LimbKeypoint> out;
+  for (int j = 0; j < static_cast<int>(kKeypointOfCmuJoint.size()); ++j) {
+    const int k = keypoint_of_cmu_joint(j);
+    if (k < 0 || keypoints.visibility[static_cast<size_t>(k)] < min_visibility) continue;
+    out.push_back({j, k});
+  }
+  return out;
+}
+
+BodyKeypoints scaled_keypoints(const BodyKeypoints& keypoints, double scale) {
+  BodyKeypoints out = keypoints;
+  for (Eigen::Vector2d& p : out.pixel) p = (p.array() + 0.5) * scale - 0.5;
+  return out;
 }
 
 }  // namespace kagemusha

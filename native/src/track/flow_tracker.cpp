@@ -329,13 +329,9 @@ class FrameObjective {
   // The limb joints' keypoints the network believes in view.
   void set_keypoints(const BodyKeypoints& keypoints) {
     keypoints_.clear();
-    for (int j = 0; j < static_cast<int>(cmu_joint_names().size()); ++j) {
-      const int k = keypoint_of_cmu_joint(j);
-      if (k < 0) continue;
-      const double visibility = keypoints.visibility[static_cast<size_t>(k)];
-      if (visibility < cfg_.keypoint_min_visibility) continue;
-      keypoints_.push_back({j, keypoints.pixel[static_cast<size_t>(k)], visibility});
-    }
+    for (const LimbKeypoint& limb : limb_keypoints(keypoints, cfg_.keypoint_min_visibility))
+      keypoints_.push_back({limb.joint, keypoints.pixel[static_cast<size_t>(limb.point)],
+                            keypoints.visibility[static_cast<size_t>(limb.point)]});
   }
   int keypoint_count() const { return static_cast<int>(keypoints_.size()); }
 
@@ -348,12 +344,10 @@ class FrameObjective {
     const Eigen::Vector3d hips = 0.5 * (keypoints.world[23] + keypoints.world[24]);
     double model_size = 0.0, guess_size = 0.0;
     std::vector<std::pair<int, Eigen::Vector3d>> guesses;
-    for (int j = 0; j < static_cast<int>(model.size()); ++j) {
-      const int k = keypoint_of_cmu_joint(j);
-      if (k < 0) continue;
-      const Eigen::Vector3d g = keypoints.world[static_cast<size_t>(k)] - hips;
-      guesses.push_back({j, g});
-      model_size += model[static_cast<size_t>(j)].norm();
+    for (const LimbKeypoint& limb : limb_keypoints(keypoints, 0.0)) {  // hidden joints too: depth is the point
+      const Eigen::Vector3d g = keypoints.world[static_cast<size_t>(limb.point)] - hips;
+      guesses.push_back({limb.joint, g});
+      model_size += model[static_cast<size_t>(limb.joint)].norm();
       guess_size += g.norm();
     }
     if (guess_size < 1e-6) return;
@@ -645,11 +639,7 @@ void FlowTracker::reset(const TrackerFrame& frame, const BodyPose& pose) {
 }
 
 BodyKeypoints FlowTracker::prepare_keypoints(const BodyKeypoints& keypoints) const {
-  // The same pixel-centre convention as the scaled image: x' = (x + 0.5) s - 0.5.
-  BodyKeypoints out = keypoints;
-  const double s = static_cast<double>(work_camera_.width) / camera_width_;
-  for (Eigen::Vector2d& p : out.pixel) p = (p.array() + 0.5) * s - 0.5;
-  return out;
+  return scaled_keypoints(keypoints, static_cast<double>(work_camera_.width) / camera_width_);
 }
 
 double FlowTracker::silhouette_iou(const BodyPose& pose, const TrackerFrame& frame) const {

@@ -4,6 +4,7 @@
 // joints. Plain data: the take stores them per frame.
 #include <array>
 #include <string>
+#include <vector>
 
 #include <Eigen/Core>
 
@@ -28,5 +29,18 @@ const std::array<std::string, BodyKeypoints::kCount>& keypoint_names();
 // where there is none: the 12 limb joints have one (shoulder, elbow, wrist,
 // hip, knee, ankle); Head and Neck (bone heads inside the neck) do not.
 int keypoint_of_cmu_joint(int cmu_joint);
+
+// A limb joint and its keypoint: indices into cmu_joint_names() and into the 33 points.
+struct LimbKeypoint {
+  int joint;
+  int point;
+};
+// The limb joints whose keypoint the network believes in view (visibility >=
+// min_visibility), in cmu_joint_names() order.
+std::vector<LimbKeypoint> limb_keypoints(const BodyKeypoints& keypoints, double min_visibility);
+
+// The keypoints of a frame resized by `scale`, with the resized image's
+// pixel-centre convention: x' = (x + 0.5) s - 0.5.
+BodyKeypoints scaled_keypoints(const BodyKeypoints& keypoints, double scale);
 
 }  // namespace kagemusha
