@@ -159,7 +159,7 @@ def cmd_capture(args):
     native = _native()
     silhouettes = {"frames": args.frames or "", "clean_plate": args.clean_plate or "", "mattes": args.mattes or "",
                    "calibration": args.calib or "", "camera": args.camera or "", "mode": args.mode}
-    init = {"database": args.database or "", "height": args.height or 0.0, "keypoints": not args.no_keypoints}
+    init = {"database": args.database or "", "height": args.height or 0.0}
     reports = capture.capture(native, args.video, args.output, silhouettes=silhouettes, init=init,
                               track=_track_options(args), progress=ProgressLine(not args.quiet),
                               keypoints=not args.no_keypoints)

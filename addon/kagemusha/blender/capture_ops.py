@@ -27,11 +27,10 @@ def _capture_work(native, settings):
         track["settings"]["pose_prior_weight"] = settings.pose_prior
     if not settings.use_keypoints:
         track["settings"]["keypoint_weight"] = 0.0
-    init = {"keypoints": settings.use_keypoints}
 
     def work(progress):
-        return capture.capture(native, video, take, silhouettes=silhouettes, init=init, track=track,
-                               progress=progress, keypoints=settings.use_keypoints)
+        return capture.capture(native, video, take, silhouettes=silhouettes, track=track, progress=progress,
+                               keypoints=settings.use_keypoints)
 
     return work, video, take
 

@@ -1,7 +1,5 @@
 #include "kagemusha/pipeline/keypoint_job.h"
 
-#include <algorithm>
-
 #include <opencv2/imgproc.hpp>
 
 #include "kagemusha/acquire/video_source.h"
