@@ -60,6 +60,12 @@ py::dict initial_pose_dict(const InitialPose& r, const BodyShape& shape, const C
   d["keypoint_error"] = r.keypoint_error;
   d["twin_chosen"] = r.twin_chosen;
   d["reading_keypoint_errors"] = r.reading_keypoint_errors;
+  d["world_error"] = r.world_error;
+  if (r.has_keypoint_pose) {
+    const BodyPose lifted_world = pose_camera_to_world(r.keypoint_pose, camera);
+    d["keypoint_pose"] = json_to_python(pose_to_json(lifted_world));
+    d["keypoint_pose_joints"] = joints_list(shape, lifted_world);
+  }
   if (r.has_alternative) {
     const BodyPose alternative_world = pose_camera_to_world(r.alternative, camera);
     d["alternative_pose"] = json_to_python(pose_to_json(alternative_world));
@@ -123,7 +129,7 @@ void bind_initialise(py::module_& m) {
       [](const fs::path& take, const fs::path& output, const std::string& database, double height, int stride,
          double confident, bool run_ekf, bool refine_lengths, bool resolve_facing, double pose_prior, bool keypoints,
          bool keypoint_lines, bool keypoint_fit, double keypoint_twin_margin, double keypoint_agreement,
-         const py::object& progress) {
+         bool keypoint_lift, double keypoint_lift_threshold, const py::object& progress) {
         InitialPoseJobOptions o;
         o.take = take;
         o.output_take = output;
@@ -140,6 +146,8 @@ void bind_initialise(py::module_& m) {
         o.settings.keypoint_fit = keypoint_fit;
         o.settings.keypoint_twin_margin = keypoint_twin_margin;
         o.settings.keypoint_agreement = keypoint_agreement;
+        o.settings.keypoint_lift = keypoint_lift;
+        o.settings.keypoint_lift_threshold = keypoint_lift_threshold;
         const InitialPoseJobReport report =
             python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_initial_pose_job(o, cb); });
         return json_to_python(report.to_json());
@@ -151,10 +159,13 @@ void bind_initialise(py::module_& m) {
       py::arg("keypoint_lines") = InitialPoseSettings{}.keypoint_lines,
       py::arg("keypoint_fit") = InitialPoseSettings{}.keypoint_fit,
       py::arg("keypoint_twin_margin") = InitialPoseSettings{}.keypoint_twin_margin,
-      py::arg("keypoint_agreement") = InitialPoseSettings{}.keypoint_agreement, py::arg("progress") = nullptr,
+      py::arg("keypoint_agreement") = InitialPoseSettings{}.keypoint_agreement,
+      py::arg("keypoint_lift") = InitialPoseSettings{}.keypoint_lift,
+      py::arg("keypoint_lift_threshold") = InitialPoseSettings{}.keypoint_lift_threshold, py::arg("progress") = nullptr,
       "Initial pose of every frame of a take (silhouette database + EKF, the person's height and limb lengths, "
       "front/back by continuity; the frames' keypoints, where the take has them, choose among the readings and "
-      "join the EKF's lines); rewrites the take (or writes output).");
+      "join the EKF's lines, and their 3D guess gives a keypoint pose where the reading disagrees with it); "
+      "rewrites the take (or writes output).");
   m.def(
       "set_take_frame_pose",
       [](const fs::path& take, int frame, const py::object& pose) {

@@ -392,7 +392,7 @@ void bind_track(py::module_& m) {
       "track_take",
       [](const std::filesystem::path& take, const std::string& output, double smoothing, bool recovery,
          double lost_iou, const py::dict& settings, double work_person_size, bool refine_widths, bool use_detections,
-         const py::object& progress) {
+         bool use_keypoint_poses, double keypoint_pose_confidence, const py::object& progress) {
         TrackingJobOptions o;
         o.take = take;
         o.output_take = output;
@@ -403,12 +403,16 @@ void bind_track(py::module_& m) {
         o.work_person_size = work_person_size;
         o.refine_widths = refine_widths;
         o.use_detections = use_detections;
+        o.use_keypoint_poses = use_keypoint_poses;
+        o.keypoint_pose_confidence = keypoint_pose_confidence;
         const TrackingJobReport r =
             python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_tracking_job(o, cb); });
         return json_to_python(r.to_json());
       },
       py::arg("take"), py::arg("output") = "", py::arg("smoothing") = -1.0,
       py::arg("recovery") = true, py::arg("lost_iou") = 0.5, py::arg("settings") = py::dict(),
-      py::arg("work_person_size") = 320.0, py::arg("refine_widths") = true, py::arg("use_detections") = true, py::arg("progress") = nullptr,
+      py::arg("work_person_size") = 320.0, py::arg("refine_widths") = true, py::arg("use_detections") = true,
+      py::arg("use_keypoint_poses") = true, py::arg("keypoint_pose_confidence") = TrackingJobOptions{}.keypoint_pose_confidence,
+      py::arg("progress") = nullptr,
       "Track a take from its confident initial poses; rewrites it (or writes output) and returns the summary.");
 }

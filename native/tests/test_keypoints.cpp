@@ -124,6 +124,13 @@ TEST(Keypoints, TakeFramesCarryThemAndOldTakesReadWithout) {
   nlohmann::json broken = j;
   broken["frames"][1]["keypoints"]["presence"] = "high";
   EXPECT_THROW(take_from_json(broken, "take.json"), FormatError);
+
+  nlohmann::json lifted = j;
+  lifted["frames"][1]["pose"] = pose_to_json(side_walk());
+  lifted["frames"][1]["pose"]["keypoint_pose"] = pose_to_json(side_walk());
+  EXPECT_NO_THROW(take_from_json(lifted, "take.json"));
+  lifted["frames"][1]["pose"]["keypoint_pose"]["root_position"] = {1, 2};
+  EXPECT_THROW(take_from_json(lifted, "take.json"), FormatError) << "a malformed keypoint pose is refused";
 }
 
 TEST(Keypoints, TwinCastsTheSameSilhouetteAndTheKeypointsTellItApart) {
@@ -175,6 +182,52 @@ TEST(Keypoints, InitialPoseTakesTheReadingTheKeypointsAgreeWith) {
   const Eigen::Vector2d left = camera.project_camera_point(est[kLeftKnee]);
   EXPECT_LT((left - camera.project_camera_point(tru[kLeftKnee])).norm(),
             (left - camera.project_camera_point(tru[kRightKnee])).norm());
+}
+
+// The network's 3D guess of a pose: its joints about the hips, in an average
+// person's metres (scaled), with the head and neck points where BlazePose has them.
+BodyKeypoints world_guess(const BodyShape& shape, const BodyPose& pose, double scale) {
+  BodyKeypoints k;
+  const auto joints = cmu_joints(shape, forward_kinematics(shape, pose));
+  const Eigen::Vector3d hips = 0.5 * (joints[8] + joints[11]);
+  for (int j = 0; j < static_cast<int>(joints.size()); ++j)
+    if (const int i = keypoint_of_cmu_joint(j); i >= 0) k.world[static_cast<size_t>(i)] = scale * (joints[static_cast<size_t>(j)] - hips);
+  k.world[7] = k.world[8] = scale * (joints[0] - hips);  // ears: the head's bone head
+  k.presence = 1.0;
+  k.has_world = true;
+  return k;
+}
+
+TEST(Keypoints, WorldGuessTellsTheTwinAndLiftsThePose) {
+  const BodyShape shape = BodyShape::standard_adult(1.75);
+  const BodyPose truth = side_walk();
+  const BodyPose twin = depth_mirrored_twin(shape, truth);
+  const BodyKeypoints guess = world_guess(shape, truth, 0.93);  // the network's person is a little smaller
+  EXPECT_LT(world_keypoint_error(shape, truth, guess), 0.01) << "scale does not count";
+  const double twin_error = world_keypoint_error(shape, twin, guess);
+  EXPECT_GT(twin_error, InitialPoseSettings{}.keypoint_lift_threshold)
+      << "the twin's legs go the other way along the view ray: the 2D keypoints cannot see it, the 3D guess can";
+
+  const BodyPose lifted = lift_pose_from_keypoints(shape, twin, guess);
+  EXPECT_LT(mean_joint_distance(shape, lifted, truth), 0.03) << "lifted from the twin back onto the truth";
+  EXPECT_LT(world_keypoint_error(shape, lifted, guess), 0.1);
+  BodyKeypoints flat = guess;
+  flat.has_world = false;
+  EXPECT_EQ(world_keypoint_error(shape, truth, flat), -1.0) << "no 3D guess, no error";
+
+  InitialPose estimate;
+  estimate.refined = twin;
+  attach_keypoint_pose(estimate, shape, guess, {});
+  ASSERT_TRUE(estimate.has_keypoint_pose);
+  EXPECT_NEAR(estimate.world_error, twin_error, 1e-12);
+  estimate.refined = truth;
+  attach_keypoint_pose(estimate, shape, guess, {});
+  EXPECT_FALSE(estimate.has_keypoint_pose) << "a reading that agrees keeps no keypoint pose";
+  estimate.refined = twin;
+  BodyKeypoints absent = guess;
+  absent.presence = 0.2;
+  attach_keypoint_pose(estimate, shape, absent, {});
+  EXPECT_FALSE(estimate.has_keypoint_pose) << "the network saw no person";
 }
 
 TEST(Keypoints, TrackerTermPullsALimbOntoItsKeypoint) {

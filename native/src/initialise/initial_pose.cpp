@@ -430,6 +430,82 @@ BodyPose fit_pose_to_keypoints(const BodyShape& shape, const BodyPose& start, co
   return pose;
 }
 
+namespace {
+
+// BlazePose's points for the CMU joints that have none of their own: the
+// head's bone head (between the ears) and the neck's (between the shoulders).
+constexpr int kLeftEar = 7, kRightEar = 8, kLeftShoulder = 11, kRightShoulder = 12, kLeftHip = 23, kRightHip = 24;
+
+Eigen::Vector3d world_hips(const BodyKeypoints& kp) { return 0.5 * (kp.world[kLeftHip] + kp.world[kRightHip]); }
+
+Eigen::Vector3d joint_hips(const std::vector<Eigen::Vector3d>& joints) { return 0.5 * (joints[8] + joints[11]); }
+
+}  // namespace
+
+double world_keypoint_error(const BodyShape& shape, const BodyPose& pose, const BodyKeypoints& keypoints) {
+  if (!keypoints.has_world) return -1.0;
+  const std::vector<Eigen::Vector3d> joints = cmu_joints(shape, forward_kinematics(shape, pose));
+  const Eigen::Vector3d hips = joint_hips(joints), guess_hips = world_hips(keypoints);
+  std::vector<Eigen::Vector3d> model, guess;
+  for (int j = 0; j < static_cast<int>(joints.size()); ++j) {
+    const int k = keypoint_of_cmu_joint(j);
+    if (k < 0) continue;
+    model.push_back(joints[static_cast<size_t>(j)] - hips);
+    guess.push_back(keypoints.world[static_cast<size_t>(k)] - guess_hips);
+  }
+  double cross = 0.0, square = 0.0, reach = 0.0;
+  for (size_t i = 0; i < model.size(); ++i) {
+    cross += guess[i].dot(model[i]);
+    square += guess[i].squaredNorm();
+    reach += model[i].norm();
+  }
+  if (square < 1e-12 || reach < 1e-9) return -1.0;
+  const double scale = cross / square;
+  double distance = 0.0;
+  for (size_t i = 0; i < model.size(); ++i) distance += (scale * guess[i] - model[i]).norm();
+  return distance / reach;
+}
+
+BodyPose lift_pose_from_keypoints(const BodyShape& shape, const BodyPose& start, const BodyKeypoints& keypoints) {
+  if (!keypoints.has_world) return start;
+  const std::vector<Eigen::Vector3d> joints = cmu_joints(shape, forward_kinematics(shape, start));
+  std::vector<Eigen::Vector3d> guess(joints.size());
+  for (int j = 0; j < static_cast<int>(joints.size()); ++j)
+    if (const int k = keypoint_of_cmu_joint(j); k >= 0) guess[static_cast<size_t>(j)] = keypoints.world[static_cast<size_t>(k)];
+  guess[0] = 0.5 * (keypoints.world[kLeftEar] + keypoints.world[kRightEar]);
+  guess[1] = 0.5 * (keypoints.world[kLeftShoulder] + keypoints.world[kRightShoulder]);
+  // The network's metres are an average person's: its bones are scaled to
+  // this body's (upper and lower limbs, shoulder and hip width together).
+  static constexpr std::array<std::array<size_t, 2>, 10> bones{
+      {{2, 3}, {3, 4}, {5, 6}, {6, 7}, {8, 9}, {9, 10}, {11, 12}, {12, 13}, {2, 5}, {8, 11}}};
+  double body = 0.0, network = 0.0;
+  for (const auto& b : bones) {
+    body += (joints[b[0]] - joints[b[1]]).norm();
+    network += (guess[b[0]] - guess[b[1]]).norm();
+  }
+  if (network < 1e-6) return start;
+  const double scale = body / network;
+  const Eigen::Vector3d hips = joint_hips(joints), guess_hips = world_hips(keypoints);
+  std::vector<Eigen::Vector3d> targets(joints.size());
+  for (size_t j = 0; j < joints.size(); ++j) targets[j] = hips + scale * (guess[j] - guess_hips);
+  JointFitOptions options;
+  options.joint_weights.assign(joints.size(), 1.0);
+  options.joint_weights[0] = options.joint_weights[1] = 0.3;  // ears and shoulders only approximate them
+  return fit_pose_to_joints(shape, targets, &start, options).pose;
+}
+
+void attach_keypoint_pose(InitialPose& estimate, const BodyShape& shape, const BodyKeypoints& keypoints,
+                          const InitialPoseSettings& settings) {
+  estimate.world_error = world_keypoint_error(shape, estimate.refined, keypoints);
+  estimate.has_keypoint_pose = false;
+  constexpr double kMinPresence = 0.5;  // below it the crop may hold no person and the guess is noise
+  if (!settings.keypoint_lift || keypoints.presence < kMinPresence || estimate.world_error < 0 ||
+      estimate.world_error <= settings.keypoint_lift_threshold)
+    return;
+  estimate.keypoint_pose = lift_pose_from_keypoints(shape, estimate.refined, keypoints);
+  estimate.has_keypoint_pose = true;
+}
+
 int resolve_facing(std::vector<InitialPose*>& estimates, const std::vector<int>& frames, const CameraModel& camera) {
   if (estimates.size() != frames.size()) throw InputError("resolve_facing: one frame number per estimate");
   const size_t n = estimates.size();

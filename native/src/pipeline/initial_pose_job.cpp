@@ -20,7 +20,8 @@ namespace kagemusha {
 namespace fs = std::filesystem;
 namespace {
 
-nlohmann::json pose_record(const InitialPose& r, const BodyPose& world_pose, double confidence) {
+nlohmann::json pose_record(const InitialPose& r, const CameraModel& camera, double confidence) {
+  const BodyPose world_pose = pose_camera_to_world(r.refined, camera);
   nlohmann::json pose = pose_to_json(world_pose);
   pose["confidence"] = confidence;
   pose["source"] = "silhouette_database+ekf";
@@ -31,6 +32,8 @@ nlohmann::json pose_record(const InitialPose& r, const BodyPose& world_pose, dou
                    {"iou", r.iou_refined}, {"spread_m", r.spread_m}, {"facing_swapped", r.facing_swapped}};
   if (r.keypoint_error >= 0)
     pose["keypoints"] = {{"error", r.keypoint_error}, {"twin_chosen", r.twin_chosen}};
+  if (r.world_error >= 0) pose["keypoints"]["world_error"] = r.world_error;
+  if (r.has_keypoint_pose) pose["keypoint_pose"] = pose_to_json(pose_camera_to_world(r.keypoint_pose, camera));
   return pose;
 }
 
@@ -49,7 +52,8 @@ nlohmann::json InitialPoseJobReport::to_json() const {
           {"length_scale", length_scale_json()},
           {"facing_swaps", facing_swaps},
           {"keypoint_frames", keypoint_frames},
-          {"twins_chosen", twins_chosen}};
+          {"twins_chosen", twins_chosen},
+          {"keypoint_poses", keypoint_poses}};
 }
 
 nlohmann::json InitialPoseJobReport::length_scale_json() const {
@@ -169,6 +173,29 @@ std::vector<ShapeSample> length_samples(const std::vector<InitialPose>& estimate
   return samples;
 }
 
+// The keypoints with each frame's 3D guess replaced by the median of it and
+// its neighbours' (two each side, in time order): the network's depth is
+// guessed frame by frame and now and then turns a limb over for one frame,
+// which would drag the track with it.
+std::vector<std::optional<BodyKeypoints>> temporally_filtered_world(const std::vector<std::optional<BodyKeypoints>>& in) {
+  constexpr int kHalfWindow = 2;
+  std::vector<std::optional<BodyKeypoints>> out = in;
+  const int n = static_cast<int>(in.size());
+  for (int k = 0; k < n; ++k) {
+    if (!in[static_cast<size_t>(k)] || !in[static_cast<size_t>(k)]->has_world) continue;
+    std::vector<const BodyKeypoints*> window;
+    for (int m = std::max(0, k - kHalfWindow); m <= std::min(n - 1, k + kHalfWindow); ++m)
+      if (in[static_cast<size_t>(m)] && in[static_cast<size_t>(m)]->has_world) window.push_back(&*in[static_cast<size_t>(m)]);
+    for (size_t p = 0; p < BodyKeypoints::kCount; ++p)
+      for (int axis = 0; axis < 3; ++axis) {
+        std::vector<double> values;
+        for (const BodyKeypoints* w : window) values.push_back(w->world[p][axis]);
+        out[static_cast<size_t>(k)]->world[p][axis] = median(values);
+      }
+  }
+  return out;
+}
+
 }  // namespace
 
 ClipInitialPose initialise_clip(const std::vector<int>& frames, const MaskSource& mask_of, const CameraModel& camera,
@@ -247,6 +274,12 @@ ClipInitialPose initialise_clip(const std::vector<int>& frames, const MaskSource
     for (InitialPose& e : out.estimates)
       if (e.facing_swapped) e.confidence = frame_confidence(e);
   }
+  // The network's 3D guess, where the kept reading disagrees with it.
+  if (o.settings.use_keypoints) {
+    const std::vector<std::optional<BodyKeypoints>> steady = temporally_filtered_world(o.keypoints);
+    for (size_t k = 0; k < out.estimates.size() && k < steady.size(); ++k)
+      if (steady[k]) attach_keypoint_pose(out.estimates[k], out.shape, *steady[k], o.settings);
+  }
   return out;
 }
 
@@ -290,6 +323,7 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
   for (const InitialPose& e : result.estimates) {
     rep.keypoint_frames += e.keypoint_error >= 0;
     rep.twins_chosen += e.twin_chosen;
+    rep.keypoint_poses += e.has_keypoint_pose;
     ms_match.push_back(e.seconds_match * 1000);
     ms_ekf.push_back(e.seconds_ekf * 1000);
   }
@@ -298,7 +332,7 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
   for (size_t k = 0; k < chosen.size(); ++k) {
     const InitialPose& e = result.estimates[k];
     TakeFrame& frame = take.frames[chosen[k]];
-    frame.pose = pose_record(e, pose_camera_to_world(e.refined, camera), e.confidence);
+    frame.pose = pose_record(e, camera, e.confidence);
     remove_flag(frame.quality, "init_confident");
     if (e.confidence >= o.confident) {
       add_flag(frame.quality, "init_confident");
@@ -327,7 +361,9 @@ InitialPoseJobReport run_initial_pose_job(const InitialPoseJobOptions& o, const 
                                    {"ekf", o.settings.run_ekf},
                                    {"ekf_passes", o.settings.ekf_passes},
                                    {"pose_prior", o.settings.prior_weight},
-                                   {"keypoints", o.settings.use_keypoints}};
+                                   {"keypoints", o.settings.use_keypoints},
+                                   {"keypoint_lift", o.settings.use_keypoints && o.settings.keypoint_lift},
+                                   {"keypoint_lift_threshold", o.settings.keypoint_lift_threshold}};
   record_stage(take, "initial_pose", settings, rep.seconds, rep.to_json());
   report_progress(progress, 0.97, "writing the take");
   write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take);

@@ -126,8 +126,10 @@ class DirectionalPass {
     double confidence = 0.0;
     if (o_.use_detections) {
       if (const nlohmann::json* record = initial_record(take_.frames[i])) {
-        detection = pose_world_to_camera(pose_from_json(*record, "initial pose"), camera_);
+        detection = frame_detection(*record);
         confidence = record->value("confidence", 0.0);
+        if (o_.use_keypoint_poses && record->contains("keypoint_pose"))
+          confidence = std::max(confidence, o_.keypoint_pose_confidence);
       }
     }
     const TrackStep s = tracker_.track(frame, detection ? &*detection : nullptr, confidence);
@@ -170,7 +172,7 @@ class DirectionalPass {
     if (!o_.recovery || frame.mask.empty()) return false;
     const nlohmann::json* record = initial_record(take_.frames[i]);
     if (!record) return false;
-    const BodyPose camera_pose = pose_world_to_camera(pose_from_json(*record, "initial pose"), camera_);
+    const BodyPose camera_pose = frame_detection(*record);
     if (!usable_initial_pose(take_.frames[i])) {
       const double fit = tracker_.silhouette_iou(camera_pose, frame);
       if (fit < o_.lost_iou || fit < last_iou_ + kBetterFit) return false;
@@ -178,6 +180,13 @@ class DirectionalPass {
     start(i, frame, camera_pose);
     results_[i].reinitialised = true;
     return true;
+  }
+
+  // What a frame's initial-pose record offers the track (camera frame): the
+  // keypoint pose where the stage lifted one, else the silhouette's reading.
+  BodyPose frame_detection(const nlohmann::json& record) const {
+    const bool lifted = o_.use_keypoint_poses && record.contains("keypoint_pose");
+    return pose_world_to_camera(pose_from_json(lifted ? record.at("keypoint_pose") : record, "initial pose"), camera_);
   }
 
   FlowTracker& tracker_;
@@ -314,6 +323,8 @@ nlohmann::json tracking_settings(const TrackingJobOptions& o) {
                     {"world_keypoint_weight", o.tracker.world_keypoint_weight},
                     {"refine_widths", o.refine_widths},
                     {"use_detections", o.use_detections},
+                    {"use_keypoint_poses", o.use_keypoint_poses},
+                    {"keypoint_pose_confidence", o.keypoint_pose_confidence},
                     {"pyramid_levels", o.tracker.pyramid_levels},
                     {"iterations_per_level", o.tracker.iterations_per_level}};
 }

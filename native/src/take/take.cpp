@@ -78,6 +78,10 @@ TakeFrame frame_from_json(const JsonReader& node) {
     if (!pose.raw().is_object()) pose.fail("expected an object or null");
     try {
       pose_from_json(pose.raw(), "");
+      // The initial pose's keypoint pose (also kept under "initial" once tracked): a pose of the same form.
+      for (const nlohmann::json* record : {&pose.raw(), pose.raw().contains("initial") ? &pose.raw().at("initial") : nullptr})
+        if (record && record->is_object() && record->contains("keypoint_pose"))
+          pose_from_json(record->at("keypoint_pose"), "keypoint_pose");
     } catch (const FormatError& e) {
       pose.fail("invalid pose (" + e.field() + "): " + e.problem());
     }

@@ -69,6 +69,14 @@ struct InitialPoseSettings {
   // agreement: the database's poses are a few hundred, people's are not.
   bool keypoint_fit = false;
   double keypoint_fit_iou_loss = 0.03;
+  // Where the kept reading's limbs disagree with the network's own 3D guess
+  // (BodyKeypoints::world; world_keypoint_error above this share of the
+  // limbs' reach), the body model fitted onto that guess is kept beside it as
+  // the frame's keypoint pose (lift_pose_from_keypoints): the database holds a
+  // few hundred poses, the network has seen many more. The tracker pulls
+  // towards it; the silhouette's reading stays the frame's initial pose.
+  bool keypoint_lift = true;
+  double keypoint_lift_threshold = 0.35;
 };
 
 struct PartEstimate {
@@ -111,6 +119,12 @@ struct InitialPose {
   // Keypoint error of each reading weighed: the pose, its alternative (if
   // any), then their twins in the same order.
   std::vector<double> reading_keypoint_errors;
+  // The refined pose's disagreement with the network's 3D guess
+  // (world_keypoint_error; -1 without it), and the pose lifted from that
+  // guess where the disagreement is large (attach_keypoint_pose).
+  double world_error = -1.0;
+  bool has_keypoint_pose = false;
+  BodyPose keypoint_pose;
 };
 
 // Throws InputError when the mask is empty or the camera does not fit it.
@@ -140,6 +154,25 @@ double keypoint_error(const BodyShape& shape, const BodyPose& pose, const Camera
 BodyPose fit_pose_to_keypoints(const BodyShape& shape, const BodyPose& start, const CameraModel& camera,
                                const BodyKeypoints& keypoints, double person_height_px, double min_visibility,
                                int iterations = 10);
+
+// How far a pose's limb joints (camera frame, about the hips' midpoint) are
+// from the keypoint network's 3D guess of them, the guess scaled to fit best:
+// mean distance as a share of the joints' mean distance from the hips (0:
+// the same body configuration; a leg swung the other way along the view
+// ray: 0.3 or more). -1 when the keypoints carry no 3D guess.
+double world_keypoint_error(const BodyShape& shape, const BodyPose& pose, const BodyKeypoints& keypoints);
+
+// The body model fitted (fit_pose_to_joints) onto the keypoint network's 3D
+// guess: the guess scaled so its bones are as long as the body's, its hips
+// put on `start`'s (camera frame), the head and neck from the ears and
+// shoulders weighed less. `start` gives the twists the joints cannot show.
+BodyPose lift_pose_from_keypoints(const BodyShape& shape, const BodyPose& start, const BodyKeypoints& keypoints);
+
+// Sets `estimate.world_error` of its refined pose and, where it exceeds
+// `settings.keypoint_lift_threshold` (and keypoint_lift is on), its keypoint
+// pose. Runs once the clip has chosen each frame's facing.
+void attach_keypoint_pose(InitialPose& estimate, const BodyShape& shape, const BodyKeypoints& keypoints,
+                          const InitialPoseSettings& settings);
 
 // The body's forward direction (its z) projected onto the horizontal plane
 // of `up`, normalised; zero when the body lies along `up`.

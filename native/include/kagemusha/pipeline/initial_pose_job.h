@@ -81,6 +81,7 @@ struct InitialPoseJobReport {
   int facing_swaps = 0;
   int keypoint_frames = 0;              // frames whose keypoints chose among the readings
   int twins_chosen = 0;                 // of them, those that kept a depth-mirrored twin
+  int keypoint_poses = 0;               // frames given a pose lifted from the keypoints' 3D guess
   nlohmann::json to_json() const;
   nlohmann::json length_scale_json() const;
 };

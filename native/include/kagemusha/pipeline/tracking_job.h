@@ -31,6 +31,14 @@ struct TrackingJobOptions {
   double lost_iou = 0.5;               // silhouette agreement below which a frame counts as bad
   int lost_after = 2;                  // consecutive bad frames before the track counts as lost
   bool use_detections = true;          // each frame's initial pose softly pulls the track (against drift)
+  // Where the initial-pose stage lifted a keypoint pose from the network's 3D
+  // guess (the silhouette's reading disagreed with it), that pose pulls and
+  // restarts the track instead; the anchor stays the silhouette's reading.
+  bool use_keypoint_poses = true;
+  // The least weight a keypoint pose pulls with (0..1; an initial pose pulls
+  // with its confidence, at least 0.2): the lifted poses are the better guess
+  // of the limbs wherever the silhouette's reading disagrees with them.
+  double keypoint_pose_confidence = 1.0;
   bool refine_widths = true;           // fit the parts' widths to the masks of well-tracked frames
 };
 
