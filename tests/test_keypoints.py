@@ -122,3 +122,58 @@ def test_converter_reproduces_the_installed_model(native, keypoint_model, tmp_pa
         net.setInput(x)
         outputs.append(net.forward("landmarks"))
     assert np.array_equal(outputs[0], outputs[1])
+
+
+KARATE_CLIP = REPO / "build" / "test_cache" / "karate_30fps"
+
+
+@pytest.fixture(scope="module")
+def karate_clip(native, shared_data, blender_binary):
+    """One second of CMU karate (kicks and punches: poses the silhouette database does not hold), rendered
+    once (Workbench, 480x270, 30 fps, one camera) and cached."""
+    args = ["--bvh", str(shared_data / "mocap" / "cmu_135_acrnn04_martial_arts.bvh"), "--seed", "15",
+            "--frames", "300:420", "--fps", "30", "--size", "480x270", "--cameras", "1", "--engine", "workbench",
+            "-o", str(KARATE_CLIP)]
+    result = subprocess.run([sys.executable, str(REPO / "bench" / "groundtruth")] + args, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return str(KARATE_CLIP)
+
+
+def test_keypoint_poses_fix_the_limbs_the_silhouette_reading_gets_wrong(native, karate_clip, keypoint_model, tmp_path):
+    """Where the database's reading disagrees with the network's 3D guess, the pose lifted from that guess is
+    nearer the truth, and the tracker that follows it ends far nearer than one that does not."""
+    from kagemusha.core import evaluation, export
+    take = str(tmp_path / "take")
+    native.extract_silhouettes(os.path.join(karate_clip, "cam1.mp4"), take,
+                               mattes=os.path.join(karate_clip, "masks", "cam1"),
+                               calibration=os.path.join(karate_clip, "calibration.json"), camera="cam1")
+    native.detect_take_keypoints(take)
+    report = native.estimate_take_initial_pose(take)
+    assert native.validate_take(take) == []
+    manifest = native.read_take(take)
+    truth = json.load(open(os.path.join(karate_clip, "joints3d.json")))
+    shape, names = manifest["body_model"], native.cmu_joint_names()
+    wanted = export.joints_document(native, manifest)["joints"]
+    rows = [names.index(n) for n in wanted]
+
+    def error(pose, index):
+        joints = np.asarray(native.model_joints(pose, shape))[rows]
+        target = evaluation.select_joints(truth["frames"][index], truth["joints"], wanted)
+        return evaluation.aligned_joint_errors(joints, target, wanted).mean() * 1000
+
+    lifted = [(error(f["pose"], f["index"]), error(f["pose"]["keypoint_pose"], f["index"]))
+              for f in manifest["frames"] if f["pose"] and "keypoint_pose" in f["pose"]]
+    assert report["keypoint_poses"] == len(lifted) >= report["frames"] // 2, report
+    reading, keypoint_pose = np.median(lifted, axis=0)
+    assert keypoint_pose < 0.75 * reading, "keypoint poses %.0f mm against the readings' %.0f" % (keypoint_pose, reading)
+    assert np.mean([b < a for a, b in lifted]) >= 0.8
+
+    def tracked_error(**options):
+        out = str(tmp_path / "tracked")
+        native.track_take(take, output=out, **options)
+        doc = export.joints_document(native, native.read_take(out))
+        return np.median([evaluation.aligned_joint_errors(np.asarray(j), evaluation.select_joints(
+            truth["frames"][i], truth["joints"], doc["joints"]), doc["joints"]).mean() * 1000
+            for i, j in zip(doc["frame_indices"], doc["frames"]) if j is not None])
+    following, ignoring = tracked_error(), tracked_error(use_keypoint_poses=False)
+    assert following < 0.8 * ignoring, "tracked %.0f mm with the keypoint poses, %.0f without" % (following, ignoring)
