@@ -133,7 +133,7 @@ def _tracker_settings(args):
     settings = {}
     if getattr(args, "no_silhouette", False):
         settings["use_silhouette"] = False
-    if getattr(args, "pose_prior", 0.0):
+    if getattr(args, "pose_prior", None) is not None:
         settings["pose_prior_weight"] = args.pose_prior
     if getattr(args, "no_keypoints", False):
         settings["keypoint_weight"] = 0.0
@@ -545,10 +545,9 @@ def _add_track_arguments(p):
                    help="silhouette agreement below which the track counts as lost, and the least an "
                         "unconfident initial pose must reach to restart it (default 0.5)")
     p.add_argument("--no-silhouette", action="store_true", help="brightness only, without the mask term (drifts)")
-    p.add_argument("--pose-prior", type=float, default=0.0, metavar="WEIGHT",
-                   help="draw the joint angles one view leaves open towards those of everyday motion capture "
-                        "(a learned prior; 10 is a good weight; default 0: off). Helps walking, hurts fast "
-                        "unusual motion (dance, martial arts): see docs/tracking.md")
+    p.add_argument("--pose-prior", type=float, default=None, metavar="WEIGHT",
+                   help="weight of the pull of the joint angles one view leaves open towards those of everyday "
+                        "motion capture (a learned prior; default 10; 0: off): see docs/tracking.md")
     p.add_argument("--no-keypoints", action="store_true",
                    help="without the learned keypoints (default: used where the take has them; capture finds "
                         "them when tools/setup_keypoints.py has installed the model)")

@@ -244,6 +244,7 @@ TEST(Keypoints, TrackerTermPullsALimbOntoItsKeypoint) {
   const auto wrist_error = [&](double weight) {
     TrackerSettings settings;
     settings.keypoint_weight = weight;
+    settings.pose_prior_weight = 0.0;  // the keypoint term alone (the prior holds a forearm bend back)
     FlowTracker tracker(shape, camera, 0.5, settings);
     tracker.reset(tracker.prepare(grey, mask), start);
     TrackerFrame frame = tracker.prepare(grey, mask);

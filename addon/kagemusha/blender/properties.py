@@ -50,8 +50,8 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
         default=4.0, min=0.0, max=10.0)
     pose_prior: bpy.props.FloatProperty(
         name="Pose Prior", description="Draw the joint angles one camera cannot see (limbs turned towards or away "
-        "from it) towards those of everyday motion capture (0: off; 10 helps walking, hurts dance and martial arts)",
-        default=0.0, min=0.0, max=100.0)
+        "from it) towards those of everyday motion capture (0: off; default 10)",
+        default=10.0, min=0.0, max=100.0)
     use_keypoints: bpy.props.BoolProperty(
         name="Keypoints", description="Find the person's labelled 2D joints with the keypoint network and let them "
         "choose the initial poses and pull the track (tells the left leg from the right one; needs the model "

@@ -55,7 +55,11 @@ struct TrackerSettings {
   // Share of the last frame's change carried into the next frame's start.
   double predict = 0.0;
   // Weight of the learned joint-angle prior (model/pose_prior.h; 0: off).
-  double pose_prior_weight = 0.0;
+  // On since 2026-12-18: with the keypoint poses pulling the limbs, it no
+  // longer holds fast motion back (bench/track: turn 175 -> 145, arms 143 ->
+  // 136 mm, walk 74 -> 73; the shared recording's cross-view IoU 0.487 ->
+  // 0.486, its error against the triangulated keypoints 205 -> 193 mm).
+  double pose_prior_weight = 10.0;
   // Learned 2D keypoints (keypoints/keypoint_detector.h), where the frame has
   // them: each limb joint's projection is pulled towards its keypoint, which
   // knows left from right where the silhouette cannot. Noise in working pixels
