@@ -175,5 +175,11 @@ def test_keypoint_poses_fix_the_limbs_the_silhouette_reading_gets_wrong(native, 
         return np.median([evaluation.aligned_joint_errors(np.asarray(j), evaluation.select_joints(
             truth["frames"][i], truth["joints"], doc["joints"]), doc["joints"]).mean() * 1000
             for i, j in zip(doc["frame_indices"], doc["frames"]) if j is not None])
-    following, ignoring = tracked_error(), tracked_error(use_keypoint_poses=False)
-    assert following < 0.8 * ignoring, "tracked %.0f mm with the keypoint poses, %.0f without" % (following, ignoring)
+    # The default tracker (the pose prior on) ends far below the readings; the keypoint poses' own
+    # worth shows without the prior, which on its own also holds back some of the readings' errors.
+    tracked = tracked_error()
+    assert tracked < 0.65 * reading, "tracked %.0f mm, the readings %.0f" % (tracked, reading)
+    no_prior = {"pose_prior_weight": 0.0}
+    following = tracked_error(settings=no_prior)
+    ignoring = tracked_error(settings=no_prior, use_keypoint_poses=False)
+    assert following < 0.7 * ignoring, "tracked %.0f mm with the keypoint poses, %.0f without" % (following, ignoring)
