@@ -12,6 +12,8 @@ import itertools
 import cv2
 import numpy as np
 
+from kagemusha.core import evaluation  # the addon folder on sys.path, as bench/track sets it
+
 # BlazePose points for the 14 CMU joints (Head: between the ears, Neck: between the shoulders).
 CMU_POINTS = [(7, 8), (11, 12), (11,), (13,), (15,), (12,), (14,), (16,),
               (23,), (25,), (27,), (24,), (26,), (28,)]
@@ -72,14 +74,12 @@ def triangulate_frame(keypoints_by_view, views, min_visibility=0.5, inlier_px=40
     return joints
 
 
-def aligned_errors(estimate, reference):
-    """Per-joint distance (metres) after moving both hips' midpoints together and scaling the estimate,
-    over the joints the reference has; None without both hips or with fewer than 8 joints."""
+def aligned_errors(estimate, reference, names):
+    """evaluation.aligned_joint_errors (hips together, the estimate scaled) over the joints the reference
+    has (`names`: the 14 joints' names, in CMU_POINTS order); None without both hips or with fewer than 8."""
     estimate, reference = np.asarray(estimate, float), np.asarray(reference, float)
     known = ~np.isnan(reference).any(axis=1)
-    if known.sum() < 8 or not known[[8, 11]].all():
+    kept = [n for n, k in zip(names, known) if k]
+    if known.sum() < 8 or not all(h in kept for h in evaluation.HIPS):
         return None
-    e = estimate[known] - (estimate[8] + estimate[11]) / 2
-    r = reference[known] - (reference[8] + reference[11]) / 2
-    scale = float((e * r).sum() / max((e * e).sum(), 1e-12))
-    return np.linalg.norm(scale * e - r, axis=1)
+    return evaluation.aligned_joint_errors(estimate[known], reference[known], kept)

@@ -434,9 +434,7 @@ namespace {
 
 // BlazePose's points for the CMU joints that have none of their own: the
 // head's bone head (between the ears) and the neck's (between the shoulders).
-constexpr int kLeftEar = 7, kRightEar = 8, kLeftShoulder = 11, kRightShoulder = 12, kLeftHip = 23, kRightHip = 24;
-
-Eigen::Vector3d world_hips(const BodyKeypoints& kp) { return 0.5 * (kp.world[kLeftHip] + kp.world[kRightHip]); }
+constexpr int kLeftEar = 7, kRightEar = 8, kLeftShoulder = 11, kRightShoulder = 12;
 
 Eigen::Vector3d joint_hips(const std::vector<Eigen::Vector3d>& joints) { return 0.5 * (joints[8] + joints[11]); }
 
@@ -445,13 +443,11 @@ Eigen::Vector3d joint_hips(const std::vector<Eigen::Vector3d>& joints) { return 
 double world_keypoint_error(const BodyShape& shape, const BodyPose& pose, const BodyKeypoints& keypoints) {
   if (!keypoints.has_world) return -1.0;
   const std::vector<Eigen::Vector3d> joints = cmu_joints(shape, forward_kinematics(shape, pose));
-  const Eigen::Vector3d hips = joint_hips(joints), guess_hips = world_hips(keypoints);
+  const Eigen::Vector3d hips = joint_hips(joints);
   std::vector<Eigen::Vector3d> model, guess;
-  for (int j = 0; j < static_cast<int>(joints.size()); ++j) {
-    const int k = keypoint_of_cmu_joint(j);
-    if (k < 0) continue;
-    model.push_back(joints[static_cast<size_t>(j)] - hips);
-    guess.push_back(keypoints.world[static_cast<size_t>(k)] - guess_hips);
+  for (const LimbKeypoint& limb : limb_keypoints(keypoints, 0.0)) {  // every limb joint: depth is the point
+    model.push_back(joints[static_cast<size_t>(limb.joint)] - hips);
+    guess.push_back(world_about_hips(keypoints, limb.point));
   }
   double cross = 0.0, square = 0.0, reach = 0.0;
   for (size_t i = 0; i < model.size(); ++i) {
@@ -469,11 +465,11 @@ double world_keypoint_error(const BodyShape& shape, const BodyPose& pose, const 
 BodyPose lift_pose_from_keypoints(const BodyShape& shape, const BodyPose& start, const BodyKeypoints& keypoints) {
   if (!keypoints.has_world) return start;
   const std::vector<Eigen::Vector3d> joints = cmu_joints(shape, forward_kinematics(shape, start));
-  std::vector<Eigen::Vector3d> guess(joints.size());
-  for (int j = 0; j < static_cast<int>(joints.size()); ++j)
-    if (const int k = keypoint_of_cmu_joint(j); k >= 0) guess[static_cast<size_t>(j)] = keypoints.world[static_cast<size_t>(k)];
-  guess[0] = 0.5 * (keypoints.world[kLeftEar] + keypoints.world[kRightEar]);
-  guess[1] = 0.5 * (keypoints.world[kLeftShoulder] + keypoints.world[kRightShoulder]);
+  std::vector<Eigen::Vector3d> guess(joints.size());  // about the guess's hips
+  for (const LimbKeypoint& limb : limb_keypoints(keypoints, 0.0))
+    guess[static_cast<size_t>(limb.joint)] = world_about_hips(keypoints, limb.point);
+  guess[0] = 0.5 * (world_about_hips(keypoints, kLeftEar) + world_about_hips(keypoints, kRightEar));
+  guess[1] = 0.5 * (world_about_hips(keypoints, kLeftShoulder) + world_about_hips(keypoints, kRightShoulder));
   // The network's metres are an average person's: its bones are scaled to
   // this body's (upper and lower limbs, shoulder and hip width together).
   static constexpr std::array<std::array<size_t, 2>, 10> bones{
@@ -485,9 +481,9 @@ BodyPose lift_pose_from_keypoints(const BodyShape& shape, const BodyPose& start,
   }
   if (network < 1e-6) return start;
   const double scale = body / network;
-  const Eigen::Vector3d hips = joint_hips(joints), guess_hips = world_hips(keypoints);
+  const Eigen::Vector3d hips = joint_hips(joints);
   std::vector<Eigen::Vector3d> targets(joints.size());
-  for (size_t j = 0; j < joints.size(); ++j) targets[j] = hips + scale * (guess[j] - guess_hips);
+  for (size_t j = 0; j < joints.size(); ++j) targets[j] = hips + scale * guess[j];
   JointFitOptions options;
   options.joint_weights.assign(joints.size(), 1.0);
   options.joint_weights[0] = options.joint_weights[1] = 0.3;  // ears and shoulders only approximate them

@@ -37,6 +37,11 @@ std::vector<LimbKeypoint> limb_keypoints(const BodyKeypoints& keypoints, double 
   return out;
 }
 
+Eigen::Vector3d world_about_hips(const BodyKeypoints& keypoints, int point) {
+  constexpr size_t kLeftHip = 23, kRightHip = 24;
+  return keypoints.world[static_cast<size_t>(point)] - 0.5 * (keypoints.world[kLeftHip] + keypoints.world[kRightHip]);
+}
+
 BodyKeypoints scaled_keypoints(const BodyKeypoints& keypoints, double scale) {
   BodyKeypoints out = keypoints;
   for (Eigen::Vector2d& p : out.pixel) p = (p.array() + 0.5) * scale - 0.5;

@@ -128,8 +128,7 @@ class DirectionalPass {
       if (const nlohmann::json* record = initial_record(take_.frames[i])) {
         detection = frame_detection(*record);
         confidence = record->value("confidence", 0.0);
-        if (o_.use_keypoint_poses && record->contains("keypoint_pose"))
-          confidence = std::max(confidence, o_.keypoint_pose_confidence);
+        if (offers_keypoint_pose(*record)) confidence = std::max(confidence, o_.keypoint_pose_confidence);
       }
     }
     const TrackStep s = tracker_.track(frame, detection ? &*detection : nullptr, confidence);
@@ -185,8 +184,12 @@ class DirectionalPass {
   // What a frame's initial-pose record offers the track (camera frame): the
   // keypoint pose where the stage lifted one, else the silhouette's reading.
   BodyPose frame_detection(const nlohmann::json& record) const {
-    const bool lifted = o_.use_keypoint_poses && record.contains("keypoint_pose");
-    return pose_world_to_camera(pose_from_json(lifted ? record.at("keypoint_pose") : record, "initial pose"), camera_);
+    const nlohmann::json& pose = offers_keypoint_pose(record) ? record.at("keypoint_pose") : record;
+    return pose_world_to_camera(pose_from_json(pose, "initial pose"), camera_);
+  }
+
+  bool offers_keypoint_pose(const nlohmann::json& record) const {
+    return o_.use_keypoint_poses && record.contains("keypoint_pose");
   }
 
   FlowTracker& tracker_;

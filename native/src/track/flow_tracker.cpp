@@ -341,11 +341,10 @@ class FrameObjective {
     world_.clear();
     if (!keypoints.has_world) return;
     const std::vector<Eigen::Vector3d> model = hip_relative_joints(shape_, start_);
-    const Eigen::Vector3d hips = 0.5 * (keypoints.world[23] + keypoints.world[24]);
     double model_size = 0.0, guess_size = 0.0;
     std::vector<std::pair<int, Eigen::Vector3d>> guesses;
     for (const LimbKeypoint& limb : limb_keypoints(keypoints, 0.0)) {  // hidden joints too: depth is the point
-      const Eigen::Vector3d g = keypoints.world[static_cast<size_t>(limb.point)] - hips;
+      const Eigen::Vector3d g = world_about_hips(keypoints, limb.point);
       guesses.push_back({limb.joint, g});
       model_size += model[static_cast<size_t>(limb.joint)].norm();
       guess_size += g.norm();

@@ -39,6 +39,11 @@ struct LimbKeypoint {
 // min_visibility), in cmu_joint_names() order.
 std::vector<LimbKeypoint> limb_keypoints(const BodyKeypoints& keypoints, double min_visibility);
 
+// The network's 3D guess of point `point` (an index into the 33) about the
+// hips' midpoint (the guess's own origin only roughly): how the initial pose
+// and the tracker compare it with a pose's joints about its hips.
+Eigen::Vector3d world_about_hips(const BodyKeypoints& keypoints, int point);
+
 // The keypoints of a frame resized by `scale`, with the resized image's
 // pixel-centre convention: x' = (x + 0.5) s - 0.5.
 BodyKeypoints scaled_keypoints(const BodyKeypoints& keypoints, double scale);
