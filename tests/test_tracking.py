@@ -266,6 +266,44 @@ def test_texture_holds_the_persons_colours(native, captured, clip):
     assert np.all(np.abs(gathered - person) < 30), (gathered, person)
 
 
+def _mesh_iou(native, take, manifest, camera):
+    """Mean IoU of the take's posed body mesh against its masks, over the posed frames."""
+    shape, mesh = manifest["body_model"], os.path.join(take, "body_mesh.kgmesh")
+    scores = []
+    for f in manifest["frames"]:
+        if f.get("pose") and f["mask"]:
+            model = native.render_mesh_mask(mesh, shape, f["pose"], camera) > 0
+            person = native.read_mask(os.path.join(take, f["mask"])) > 0
+            scores.append((model & person).sum() / max((model | person).sum(), 1))
+    return float(np.mean(scores)), len(scores)
+
+
+def test_the_doubles_surface_takes_the_persons_outline(native, captured, clip, tmp_path):
+    """The body mesh fitted to the masks (the default) outlines the person better than the part solids' mesh,
+    over every tracked frame of the walk, not only the 40 it was fitted to; its rig and atlas stay."""
+    take, _ = captured
+    assert native.read_take(take)["body_model"]["mesh"]["surface_fit"]["frames"] == 40  # capture fits it
+    # The same tracking with and without the fit (each run refines the widths afresh from the take's).
+    fitted_take, plain_take = str(tmp_path / "fitted"), str(tmp_path / "plain")
+    native.track_take(take, output=fitted_take)
+    native.track_take(take, output=plain_take, fit_surface=False)
+    fitted, plain = native.read_take(fitted_take), native.read_take(plain_take)
+    record = fitted["body_model"]["mesh"]["surface_fit"]
+    assert record["iou_after"] > record["iou_before"] + 0.01, record
+    assert 0 < record["max_offset_mm"] <= 100.0 + 1e-3
+    assert "surface_fit" not in plain["body_model"]["mesh"]
+    camera = {c.name: c for c in native.read_calibration(os.path.join(clip, "calibration.json"))}["cam1"]
+    fitted_iou, frames = _mesh_iou(native, fitted_take, fitted, camera)
+    plain_iou, _ = _mesh_iou(native, plain_take, plain, camera)
+    assert frames > 100
+    assert fitted_iou > plain_iou + 0.015, (fitted_iou, plain_iou)
+    a = native.read_body_mesh(os.path.join(fitted_take, "body_mesh.kgmesh"))
+    b = native.read_body_mesh(os.path.join(plain_take, "body_mesh.kgmesh"))
+    assert np.array_equal(a["triangles"], b["triangles"]) and np.array_equal(a["corner_uv"], b["corner_uv"])
+    moved = np.linalg.norm(a["positions"] - b["positions"], axis=1)
+    assert 0.002 < moved.mean() < 0.05 and moved.max() <= 0.1 + 1e-4, (moved.mean(), moved.max())
+
+
 def test_render_from_a_new_viewpoint_and_the_source_plate(native, captured, tmp_path):
     import cv2
 

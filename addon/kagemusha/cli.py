@@ -142,7 +142,7 @@ def _tracker_settings(args):
 
 def _track_options(args):
     return {"smoothing": args.smoothing, "recovery": not args.no_recovery, "lost_iou": args.lost_iou,
-            "settings": _tracker_settings(args)}
+            "settings": _tracker_settings(args), "fit_surface": not args.no_surface_fit}
 
 
 def cmd_track(args):
@@ -551,6 +551,9 @@ def _add_track_arguments(p):
     p.add_argument("--no-keypoints", action="store_true",
                    help="without the learned keypoints (default: used where the take has them; capture finds "
                         "them when tools/setup_keypoints.py has installed the model)")
+    p.add_argument("--no-surface-fit", action="store_true",
+                   help="keep the body mesh as the part solids make it (default: its surface is fitted to the "
+                        "masks of 40 well-tracked frames, so the double has the person's outline; docs/body-mesh.md)")
 
 
 def main(argv):

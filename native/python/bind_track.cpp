@@ -24,6 +24,7 @@
 #include "kagemusha/take/mesh_io.h"
 #include "kagemusha/track/flow_tracker.h"
 #include "kagemusha/track/shape_refinement.h"
+#include "kagemusha/track/surface_fit.h"
 #include "kagemusha/util/errors.h"
 
 namespace py = pybind11;
@@ -44,6 +45,22 @@ PartPointTarget part_point_target(const py::dict& d) {
   t.target = d["target"].cast<Eigen::Vector3d>();
   if (d.contains("weight")) t.weight = d["weight"].cast<double>();
   return t;
+}
+
+SurfaceFitSettings surface_settings(const py::dict& d) {
+  SurfaceFitSettings s;
+  for (const auto& [key, value] : d) {
+    const std::string k = key.cast<std::string>();
+    if (k == "rounds") s.rounds = value.cast<int>();
+    else if (k == "smoothness") s.smoothness = value.cast<double>();
+    else if (k == "max_inward") s.max_inward = value.cast<double>();
+    else if (k == "max_outward") s.max_outward = value.cast<double>();
+    else if (k == "search_px") s.search_px = value.cast<double>();
+    else if (k == "rim_facing") s.rim_facing = value.cast<double>();
+    else if (k == "min_observations") s.min_observations = value.cast<int>();
+    else throw py::key_error("unknown surface-fit setting '" + k + "'");
+  }
+  return s;
 }
 
 TrackerSettings tracker_settings(const py::dict& d) {
@@ -321,6 +338,21 @@ void bind_track(py::module_& m) {
       py::arg("path"), py::arg("shape"), py::arg("pose"),
       "The mesh skinned to a pose (the take's world frame when the pose is a take's): (positions, normals).");
   m.def(
+      "render_mesh_mask",
+      [](const std::filesystem::path& path, const py::object& shape, const py::object& pose, const CameraModel& camera) {
+        const BodyMesh mesh = read_body_mesh(path);
+        const BodyShape s = python::shape_arg(shape);
+        const BodyPose p = pose_from_json(python_to_json(pose), "pose");
+        cv::Mat mask;
+        {
+          py::gil_scoped_release release;
+          mask = body_mesh_silhouette(s, mesh, pose_world_to_camera(p, camera), camera_frame_of(camera));
+        }
+        return python::mat_to_array(mask);
+      },
+      py::arg("path"), py::arg("shape"), py::arg("pose"), py::arg("camera"),
+      "The body mesh's silhouette (0/255) for a world-frame pose seen by camera (the double's outline).");
+  m.def(
       "texture_take",
       [](const std::filesystem::path& take, const std::string& output, int size, int stride, int hold_out_every,
          double robust_scale, double sharpness_floor, const py::object& progress) {
@@ -392,7 +424,8 @@ void bind_track(py::module_& m) {
       "track_take",
       [](const std::filesystem::path& take, const std::string& output, double smoothing, bool recovery,
          double lost_iou, const py::dict& settings, double work_person_size, bool refine_widths, bool use_detections,
-         bool use_keypoint_poses, double keypoint_pose_confidence, const py::object& progress) {
+         bool use_keypoint_poses, double keypoint_pose_confidence, bool fit_surface, const py::dict& surface,
+         int surface_samples, const py::object& progress) {
         TrackingJobOptions o;
         o.take = take;
         o.output_take = output;
@@ -405,6 +438,9 @@ void bind_track(py::module_& m) {
         o.use_detections = use_detections;
         o.use_keypoint_poses = use_keypoint_poses;
         o.keypoint_pose_confidence = keypoint_pose_confidence;
+        o.fit_surface = fit_surface;
+        o.surface = surface_settings(surface);
+        o.surface_samples = surface_samples;
         const TrackingJobReport r =
             python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_tracking_job(o, cb); });
         return json_to_python(r.to_json());
@@ -413,6 +449,7 @@ void bind_track(py::module_& m) {
       py::arg("recovery") = true, py::arg("lost_iou") = 0.5, py::arg("settings") = py::dict(),
       py::arg("work_person_size") = 320.0, py::arg("refine_widths") = true, py::arg("use_detections") = true,
       py::arg("use_keypoint_poses") = true, py::arg("keypoint_pose_confidence") = TrackingJobOptions{}.keypoint_pose_confidence,
-      py::arg("progress") = nullptr,
+      py::arg("fit_surface") = true, py::arg("surface") = py::dict(),
+      py::arg("surface_samples") = TrackingJobOptions{}.surface_samples, py::arg("progress") = nullptr,
       "Track a take from its confident initial poses; rewrites it (or writes output) and returns the summary.");
 }

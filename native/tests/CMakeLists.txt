@@ -9,6 +9,7 @@ add_executable(kagemusha_tests
   test_initial_pose.cpp
   test_tracking.cpp
   test_body_mesh.cpp
+  test_surface_fit.cpp
   test_texture.cpp
   test_physics.cpp
   test_keypoints.cpp

@@ -22,7 +22,8 @@ def _capture_work(native, settings):
                    "clean_plate": bpy.path.abspath(settings.clean_plate_path) if settings.clean_plate_path else "",
                    "mode": settings.mask_mode}
 
-    track = {"smoothing": settings.smoothing, "settings": {"pose_prior_weight": settings.pose_prior}}
+    track = {"smoothing": settings.smoothing, "settings": {"pose_prior_weight": settings.pose_prior},
+             "fit_surface": settings.fit_surface}
     if not settings.use_keypoints:
         track["settings"]["keypoint_weight"] = 0.0
 

@@ -57,6 +57,10 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
         "choose the initial poses and pull the track (tells the left leg from the right one; needs the model "
         "tools/setup_keypoints.py installs, else capture runs on the silhouette alone)",
         default=True)
+    fit_surface: bpy.props.BoolProperty(
+        name="Fit Surface", description="Fit the body mesh's surface to the person's masks after tracking, so the "
+        "double has their outline (clothes, hair), not the part solids' (docs/body-mesh.md)",
+        default=True)
 
     # Motion: edits
     edit_file: bpy.props.StringProperty(

@@ -301,6 +301,21 @@ BodyMesh build_body_mesh(const BodyShape& shape, const BodyMeshSpec& spec) {
   return mesh;
 }
 
+BodyMesh offset_body_mesh(const BodyMesh& mesh, const std::vector<float>& offsets) {
+  if (offsets.size() != mesh.positions.size()) throw InputError("body mesh: one offset per vertex is needed");
+  BodyMesh out = mesh;
+  for (size_t v = 0; v < out.positions.size(); ++v) out.positions[v] += offsets[v] * mesh.normals[v];
+  // Area-weighted face normals (the triangles are wound outwards).
+  std::vector<Eigen::Vector3f> sum(out.positions.size(), Eigen::Vector3f::Zero());
+  for (const Eigen::Vector3i& t : out.triangles) {
+    const Eigen::Vector3f n = (out.positions[t[1]] - out.positions[t[0]]).cross(out.positions[t[2]] - out.positions[t[0]]);
+    for (int c = 0; c < 3; ++c) sum[t[c]] += n;
+  }
+  for (size_t v = 0; v < out.normals.size(); ++v)
+    if (sum[v].squaredNorm() > 1e-20f) out.normals[v] = sum[v].normalized();
+  return out;
+}
+
 void pose_body_mesh(const BodyShape& shape, const BodyMesh& mesh, const BodyPose& pose,
                     std::vector<Eigen::Vector3f>& positions, std::vector<Eigen::Vector3f>& normals) {
   const Kinematics bind = forward_kinematics(shape, mesh.bind_pose);

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <numeric>
 #include <vector>
 
@@ -122,6 +123,55 @@ ModelImage render_model(const BodyShape& shape, const Kinematics& kin, const Cam
       out.parts[i].hull.emplace_back(q.x / float(1 << kSubpixel), q.y / float(1 << kSubpixel));
   }
   if (measure_outlines) measure_exposed_outlines(out);
+  return out;
+}
+
+bool triangle_barycentric(const Eigen::Vector2f& p, const Eigen::Vector2f& a, const Eigen::Vector2f& b,
+                          const Eigen::Vector2f& c, Eigen::Vector3f& out) {
+  const Eigen::Vector2f v0 = b - a, v1 = c - a, v2 = p - a;
+  const float d = v0.x() * v1.y() - v1.x() * v0.y();
+  if (std::abs(d) < 1e-12f) return false;
+  const float l1 = (v2.x() * v1.y() - v1.x() * v2.y()) / d;
+  const float l2 = (v0.x() * v2.y() - v2.x() * v0.y()) / d;
+  out = {1.0f - l1 - l2, l1, l2};
+  return true;
+}
+
+cv::Mat MeshImage::mask() const {
+  cv::Mat m;
+  cv::compare(depth, std::numeric_limits<float>::max(), m, cv::CMP_LT);
+  return m;
+}
+
+MeshImage render_mesh_depth(const std::vector<Eigen::Vector3f>& positions, const std::vector<Eigen::Vector3i>& triangles,
+                            const CameraModel& camera, cv::Size size) {
+  MeshImage out;
+  out.pixels.resize(positions.size());
+  out.depths.resize(positions.size());
+  for (size_t v = 0; v < positions.size(); ++v) {
+    const bool in_front = positions[v].z() > 0.05f;
+    out.depths[v] = in_front ? positions[v].z() : 0.0f;
+    out.pixels[v] = in_front ? camera.project_camera_point(positions[v].cast<double>()).cast<float>()
+                             : Eigen::Vector2f(-1e6f, -1e6f);
+  }
+  out.depth = cv::Mat(size, CV_32F, cv::Scalar(std::numeric_limits<float>::infinity()));
+  for (const Eigen::Vector3i& t : triangles) {
+    if (!(out.depths[t[0]] > 0 && out.depths[t[1]] > 0 && out.depths[t[2]] > 0)) continue;
+    const Eigen::Vector2f &a = out.pixels[t[0]], &b = out.pixels[t[1]], &c = out.pixels[t[2]];
+    const int x0 = std::max(0, static_cast<int>(std::floor(std::min({a.x(), b.x(), c.x()}))));
+    const int x1 = std::min(size.width - 1, static_cast<int>(std::ceil(std::max({a.x(), b.x(), c.x()}))));
+    const int y0 = std::max(0, static_cast<int>(std::floor(std::min({a.y(), b.y(), c.y()}))));
+    const int y1 = std::min(size.height - 1, static_cast<int>(std::ceil(std::max({a.y(), b.y(), c.y()}))));
+    for (int y = y0; y <= y1; ++y)
+      for (int x = x0; x <= x1; ++x) {
+        Eigen::Vector3f l;
+        if (!triangle_barycentric({static_cast<float>(x), static_cast<float>(y)}, a, b, c, l)) continue;
+        if (l.minCoeff() < -1e-4f) continue;
+        const float z = l[0] * out.depths[t[0]] + l[1] * out.depths[t[1]] + l[2] * out.depths[t[2]];
+        float& d = out.depth.at<float>(y, x);
+        d = std::min(d, z);
+      }
+  }
   return out;
 }
 

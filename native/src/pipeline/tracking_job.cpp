@@ -280,6 +280,46 @@ class WidthFit {
   bool done_;
 };
 
+// The body mesh fitted to the masks of up to `surface_samples` well-tracked
+// frames spread over the clip, at twice the tracker's working scale (the
+// outline's detail); nothing when too few frames agree well enough.
+std::optional<SurfaceFit> fit_surface_to_take(const Take& take, const std::vector<FrameResult>& results,
+                                              const BodyShape& shape, const BodyMesh& mesh, double work_scale,
+                                              const TrackingJobOptions& o) {
+  std::vector<size_t> good;
+  for (size_t i = 0; i < results.size(); ++i)
+    if (results[i].pose && !results[i].lost && results[i].iou >= 0.55 && !take.frames[i].mask.empty()) good.push_back(i);
+  if (good.size() < 4 || o.surface_samples < 1) return std::nullopt;
+  const double scale = std::min(1.0, 2.0 * work_scale);
+  const CameraModel camera = camera_frame_of(scale < 1.0 ? take.camera.scaled(scale) : take.camera);
+  const size_t count = std::min(good.size(), static_cast<size_t>(o.surface_samples));
+  std::vector<ShapeSample> samples;
+  for (size_t k = 0; k < count; ++k) {
+    const size_t i = good[k * good.size() / count];
+    cv::Mat mask = read_mask_png(o.take / take.frames[i].mask);
+    if (mask.cols != camera.width || mask.rows != camera.height) {
+      cv::resize(mask, mask, {camera.width, camera.height}, 0, 0, cv::INTER_AREA);
+      cv::threshold(mask, mask, 127, 255, cv::THRESH_BINARY);
+    }
+    samples.push_back({*results[i].pose, mask});
+  }
+  return fit_surface_to_masks(shape, mesh, samples, camera, o.surface);
+}
+
+nlohmann::json surface_fit_record(const SurfaceFit& fit) {
+  double sum = 0.0, largest = 0.0;
+  for (const float x : fit.offsets) {
+    sum += std::abs(x);
+    largest = std::max(largest, static_cast<double>(std::abs(x)));
+  }
+  return {{"frames", fit.frames},
+          {"iou_before", fit.iou_before},
+          {"iou_after", fit.iou_after},
+          {"measured_share", fit.measured_share},
+          {"mean_offset_mm", 1000.0 * sum / std::max<size_t>(1, fit.offsets.size())},
+          {"max_offset_mm", 1000.0 * largest}};
+}
+
 // Flags, poses and the report's per-frame lists from the passes' results.
 void record_results(Take& take, std::vector<FrameResult>& results, int anchor, const FlowTracker& tracker,
                     const TrackingJobOptions& o, TrackingJobReport& rep) {
@@ -325,6 +365,8 @@ nlohmann::json tracking_settings(const TrackingJobOptions& o) {
                     {"keypoint_sigma", o.tracker.keypoint_sigma},
                     {"world_keypoint_weight", o.tracker.world_keypoint_weight},
                     {"refine_widths", o.refine_widths},
+                    {"fit_surface", o.fit_surface},
+                    {"surface_samples", o.surface_samples},
                     {"use_detections", o.use_detections},
                     {"use_keypoint_poses", o.use_keypoint_poses},
                     {"keypoint_pose_confidence", o.keypoint_pose_confidence},
@@ -350,7 +392,10 @@ nlohmann::json TrackingJobReport::to_json() const {
           {"detections_used", detections_used},
           {"keypoint_frames", keypoint_frames},
           {"width_iou_before", width_iou_before},
-          {"width_iou_after", width_iou_after}};
+          {"width_iou_after", width_iou_after},
+          {"surface_frames", surface_frames},
+          {"surface_iou_before", surface_iou_before},
+          {"surface_iou_after", surface_iou_after}};
 }
 
 TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCallback& progress) {
@@ -442,10 +487,20 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
   // The surface both halves texture and deform, built once from the final shape.
   report_progress(progress, 0.93, "building the body mesh");
   const auto tm = Clock::now();
-  const BodyMesh mesh = build_body_mesh(widths.shape());
-  rep.seconds_mesh = seconds_since(tm);
+  BodyMesh mesh = build_body_mesh(widths.shape());
   body["mesh"] = {{"file", kBodyMeshFile}, {"format", "KGMMESH1"}, {"vertices", mesh.positions.size()},
                   {"triangles", mesh.triangles.size()}};
+  if (o.fit_surface) {
+    report_progress(progress, 0.95, "fitting the body's surface to the masks");
+    if (const auto fit = fit_surface_to_take(take, results, widths.shape(), mesh, scale, o)) {
+      mesh = fit->mesh;
+      rep.surface_frames = fit->frames;
+      rep.surface_iou_before = fit->iou_before;
+      rep.surface_iou_after = fit->iou_after;
+      body["mesh"]["surface_fit"] = surface_fit_record(*fit);
+    }
+  }
+  rep.seconds_mesh = seconds_since(tm);
   take.body_model = body;
   rep.seconds = seconds_since(t0);
   rep.frames_per_second = rep.seconds > 0 ? rep.frames / rep.seconds : 0.0;

@@ -2,51 +2,15 @@
 
 #include <algorithm>
 #include <cmath>
-#include <limits>
 
 #include <opencv2/imgproc.hpp>
 #include <opencv2/photo.hpp>
 
+#include "kagemusha/model/rasterizer.h"
 #include "kagemusha/util/errors.h"
 
 namespace kagemusha {
 namespace {
-
-// Barycentric coordinates of p in triangle (a, b, c); false if degenerate.
-bool barycentric(const Eigen::Vector2f& p, const Eigen::Vector2f& a, const Eigen::Vector2f& b, const Eigen::Vector2f& c,
-                 Eigen::Vector3f& out) {
-  const Eigen::Vector2f v0 = b - a, v1 = c - a, v2 = p - a;
-  const float d = v0.x() * v1.y() - v1.x() * v0.y();
-  if (std::abs(d) < 1e-12f) return false;
-  const float l1 = (v2.x() * v1.y() - v1.x() * v2.y()) / d;
-  const float l2 = (v0.x() * v2.y() - v2.x() * v0.y()) / d;
-  out = {1.0f - l1 - l2, l1, l2};
-  return true;
-}
-
-// Nearest surface depth per pixel of the posed mesh (camera z), for visibility.
-cv::Mat depth_buffer(const std::vector<Eigen::Vector2f>& pixels, const std::vector<float>& depths,
-                     const std::vector<Eigen::Vector3i>& triangles, cv::Size size) {
-  cv::Mat depth(size, CV_32F, cv::Scalar(std::numeric_limits<float>::infinity()));
-  for (const Eigen::Vector3i& t : triangles) {
-    const Eigen::Vector2f &a = pixels[t[0]], &b = pixels[t[1]], &c = pixels[t[2]];
-    if (!(depths[t[0]] > 0 && depths[t[1]] > 0 && depths[t[2]] > 0)) continue;
-    const int x0 = std::max(0, static_cast<int>(std::floor(std::min({a.x(), b.x(), c.x()}))));
-    const int x1 = std::min(size.width - 1, static_cast<int>(std::ceil(std::max({a.x(), b.x(), c.x()}))));
-    const int y0 = std::max(0, static_cast<int>(std::floor(std::min({a.y(), b.y(), c.y()}))));
-    const int y1 = std::min(size.height - 1, static_cast<int>(std::ceil(std::max({a.y(), b.y(), c.y()}))));
-    for (int y = y0; y <= y1; ++y)
-      for (int x = x0; x <= x1; ++x) {
-        Eigen::Vector3f l;
-        if (!barycentric({static_cast<float>(x), static_cast<float>(y)}, a, b, c, l)) continue;
-        if (l.minCoeff() < -1e-4f) continue;
-        const float z = l[0] * depths[t[0]] + l[1] * depths[t[1]] + l[2] * depths[t[2]];
-        float& d = depth.at<float>(y, x);
-        d = std::min(d, z);
-      }
-  }
-  return depth;
-}
 
 // Gradient magnitude of the frame's brightness (0..1 per pixel): how sharp the view is there.
 cv::Mat gradient_magnitude(const cv::Mat& image) {
@@ -89,7 +53,7 @@ TextureAccumulator::TextureAccumulator(const BodyMesh& mesh, const TextureSettin
     for (int y = y0; y <= y1; ++y)
       for (int x = x0; x <= x1; ++x) {
         Eigen::Vector3f l;
-        if (!barycentric({static_cast<float>(x), static_cast<float>(y)}, uv[0], uv[1], uv[2], l)) continue;
+        if (!triangle_barycentric({static_cast<float>(x), static_cast<float>(y)}, uv[0], uv[1], uv[2], l)) continue;
         if (l.minCoeff() < -1e-4f) continue;
         triangle_of_texel_.at<int>(y, x) = static_cast<int>(t);
         barycentric_.at<cv::Vec3f>(y, x) = {l[0], l[1], l[2]};
@@ -105,14 +69,7 @@ void TextureAccumulator::add_frame(const std::vector<Eigen::Vector3f>& positions
   if (positions.size() != mesh_.positions.size() || normals.size() != positions.size())
     throw InputError("texture: the posed mesh does not match the body mesh");
   if (image.empty() || image.type() != CV_8UC3) throw InputError("texture: frames must be 8-bit BGR");
-  std::vector<Eigen::Vector2f> pixels(positions.size());
-  std::vector<float> depths(positions.size());
-  for (size_t v = 0; v < positions.size(); ++v) {
-    depths[v] = positions[v].z();
-    pixels[v] = depths[v] > 0.05f ? camera.project_camera_point(positions[v].cast<double>()).cast<float>()
-                                  : Eigen::Vector2f(-1e6f, -1e6f);
-  }
-  const cv::Mat depth = depth_buffer(pixels, depths, mesh_.triangles, image.size());
+  const cv::Mat depth = render_mesh_depth(positions, mesh_.triangles, camera, image.size()).depth;
   const cv::Mat sharpness = settings_.sharpness_floor > 0 ? gradient_magnitude(image) : cv::Mat();
   const bool robust = !reference_.empty() && settings_.robust_scale > 0;
   const float inv_scale2 = robust ? static_cast<float>(1.0 / (settings_.robust_scale * settings_.robust_scale)) : 0.f;

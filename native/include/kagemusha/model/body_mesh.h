@@ -52,6 +52,12 @@ Eigen::Vector4f atlas_tile(Part p, const BodyMeshSpec& spec = {});
 
 BodyMesh build_body_mesh(const BodyShape& shape, const BodyMeshSpec& spec = {});
 
+// The mesh with each vertex moved `offsets[v]` metres along its normal (in
+// the bind pose; negative: inwards) and the normals renewed from the moved
+// triangles. Triangles, UVs and skin weights stay: the surface keeps its
+// atlas and its rig, only its shape changes.
+BodyMesh offset_body_mesh(const BodyMesh& mesh, const std::vector<float>& offsets);
+
 // The mesh's vertices and normals in `pose` (linear blend skinning from its
 // bind pose), in the pose's frame: what the tracker's pose of a frame looks
 // like as a surface (texturing projects these into the frame).

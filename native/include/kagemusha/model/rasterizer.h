@@ -41,6 +41,25 @@ struct ModelImage {
 ModelImage render_model(const BodyShape& shape, const Kinematics& kin, const CameraModel& camera,
                         bool measure_outlines = true);
 
+// Barycentric coordinates of p in the triangle (a, b, c); false if it is degenerate.
+bool triangle_barycentric(const Eigen::Vector2f& p, const Eigen::Vector2f& a, const Eigen::Vector2f& b,
+                          const Eigen::Vector2f& c, Eigen::Vector3f& out);
+
+// A triangle mesh seen by a camera: each vertex's pixel and depth, and the
+// nearest surface's depth per pixel (infinity where the mesh is not), which
+// gives the mesh's silhouette and what of it is visible. Vertices closer than
+// 5 cm to the camera's plane are left out (their pixel is far off-image).
+struct MeshImage {
+  std::vector<Eigen::Vector2f> pixels;
+  std::vector<float> depths;  // camera z, metres
+  cv::Mat depth;              // CV_32F, `size`
+  cv::Mat mask() const;       // CV_8U 0/255 where the mesh is
+};
+
+// `positions` in the camera's own frame (R = I, t = 0); `size` the image's.
+MeshImage render_mesh_depth(const std::vector<Eigen::Vector3f>& positions, const std::vector<Eigen::Vector3i>& triangles,
+                            const CameraModel& camera, cv::Size size);
+
 // Intersection over union of two 0/non-zero masks of the same size.
 double mask_iou(const cv::Mat& a, const cv::Mat& b);
 

@@ -13,6 +13,7 @@
 
 #include "kagemusha/pipeline/progress.h"
 #include "kagemusha/track/flow_tracker.h"
+#include "kagemusha/track/surface_fit.h"
 
 namespace kagemusha {
 
@@ -40,6 +41,12 @@ struct TrackingJobOptions {
   // of the limbs wherever the silhouette's reading disagrees with them.
   double keypoint_pose_confidence = 1.0;
   bool refine_widths = true;           // fit the parts' widths to the masks of well-tracked frames
+  // Fit the body mesh's surface to the masks of well-tracked frames
+  // (track/surface_fit) before it is stored: the double then has this
+  // person's outline, not the part solids'.
+  bool fit_surface = true;
+  SurfaceFitSettings surface;
+  int surface_samples = 40;            // frames the surface is fitted to, spread over the clip
 };
 
 struct TrackingJobReport {
@@ -51,12 +58,14 @@ struct TrackingJobReport {
   double seconds = 0.0;
   double seconds_decode = 0.0;         // reading and scaling frames
   double seconds_track = 0.0;          // the tracker itself
-  double seconds_mesh = 0.0;           // building the body mesh (body_mesh.kgmesh) at the end
+  double seconds_mesh = 0.0;           // building (and fitting) the body mesh (body_mesh.kgmesh) at the end
   double frames_per_second = 0.0;      // tracked frames over the whole stage
   double work_scale = 1.0;
   int detections_used = 0;             // frames whose initial pose passed the gate and pulled the track
   int keypoint_frames = 0;             // frames whose keypoints (the keypoint stage's) pulled the track
   double width_iou_before = 0.0, width_iou_after = 0.0;  // silhouette agreement the width fit gained
+  int surface_frames = 0;              // frames the surface was fitted to (0: not fitted)
+  double surface_iou_before = 0.0, surface_iou_after = 0.0;  // the mesh's silhouettes against their masks
   nlohmann::json to_json() const;
 };
 

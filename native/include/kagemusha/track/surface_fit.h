@@ -1,0 +1,54 @@
+#pragma once
+// The person's own surface, fitted to the clip's silhouettes. The body mesh
+// built from part solids (capsules, ellipsoids) misses wherever this person
+// is fuller or slimmer - clothes, hair, the line of a shoulder - and every
+// silhouette, texture and new view of the double pays for it. Given tracked
+// poses and masks of many frames, every vertex moves along its normal so the
+// posed mesh's outline agrees with the masks:
+//  - in each frame, the vertices on the mesh's outer outline (the rim: normal
+//    across the view ray, nothing of the mesh just beyond) look along the
+//    outline's normal for the mask's edge; that distance, through the
+//    projection, says how far the vertex should move;
+//  - a vertex's moves from all frames are pooled by their median (a frame with
+//    a limb mis-tracked is outvoted), and a smoothness term (the mesh's graph
+//    Laplacian) carries them to the vertices never on an outline;
+//  - a few rounds, as moving the surface changes its outline.
+// Offsets are bounded, so a wrong mask cannot grow the body without limit.
+#include <vector>
+
+#include "kagemusha/acquire/camera.h"
+#include "kagemusha/model/body_mesh.h"
+#include "kagemusha/track/shape_refinement.h"
+
+namespace kagemusha {
+
+struct SurfaceFitSettings {
+  int rounds = 3;
+  double smoothness = 2.0;     // Laplacian weight; a vertex's measurements weigh at most 1
+  double max_inward = 0.04;    // metres
+  double max_outward = 0.10;   // metres (loose clothes, hair)
+  double search_px = 24.0;     // how far along the outline's normal the mask's edge is looked for
+  double rim_facing = 0.35;    // |cos(normal, view ray)| below which a vertex is on the rim
+  int min_observations = 2;    // frames a vertex must be measured in for its median to count
+};
+
+struct SurfaceFit {
+  BodyMesh mesh;               // the input mesh, vertices moved, normals renewed
+  std::vector<float> offsets;  // metres along each vertex's bind-pose normal
+  double iou_before = 0.0;     // pooled over the samples: the posed mesh's silhouettes against the masks
+  double iou_after = 0.0;
+  double measured_share = 0.0;  // vertices with a median of their own (the rest follow their neighbours)
+  int frames = 0;               // samples fitted to
+};
+
+// `samples`' poses are in `camera`'s own frame (R = I, t = 0) and their masks
+// at its size; samples whose person touches the image's edge still count (an
+// outline's search that leaves the image is dropped).
+SurfaceFit fit_surface_to_masks(const BodyShape& shape, const BodyMesh& mesh, const std::vector<ShapeSample>& samples,
+                                const CameraModel& camera, const SurfaceFitSettings& settings = {});
+
+// The posed mesh's silhouette (CV_8U 0/255) at the camera's size.
+cv::Mat body_mesh_silhouette(const BodyShape& shape, const BodyMesh& mesh, const BodyPose& pose,
+                             const CameraModel& camera);
+
+}  // namespace kagemusha
