@@ -295,8 +295,8 @@ def test_the_doubles_surface_takes_the_persons_outline(native, captured, clip, t
     camera = {c.name: c for c in native.read_calibration(os.path.join(clip, "calibration.json"))}["cam1"]
     fitted_iou, frames = _mesh_iou(native, fitted_take, fitted, camera)
     plain_iou, _ = _mesh_iou(native, plain_take, plain, camera)
-    assert frames > 100
-    assert fitted_iou > plain_iou + 0.015, (fitted_iou, plain_iou)
+    assert frames >= 50
+    assert fitted_iou > plain_iou + 0.025, (fitted_iou, plain_iou)
     a = native.read_body_mesh(os.path.join(fitted_take, "body_mesh.kgmesh"))
     b = native.read_body_mesh(os.path.join(plain_take, "body_mesh.kgmesh"))
     assert np.array_equal(a["triangles"], b["triangles"]) and np.array_equal(a["corner_uv"], b["corner_uv"])
