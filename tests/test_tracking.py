@@ -17,7 +17,7 @@ import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(REPO, "addon"))
-from kagemusha.core import evaluation, export, jobs  # noqa: E402
+from kagemusha.core import double, evaluation, export, jobs  # noqa: E402
 
 CLIP = os.path.join(REPO, "build", "test_cache", "track_walk_60fps")  # the conftest's walk_clip
 KAGEMUSHA = [sys.executable, os.path.join(REPO, "kagemusha")]
@@ -264,6 +264,69 @@ def test_texture_holds_the_persons_colours(native, captured, clip):
     person = np.concatenate(person).mean(axis=0)
     gathered = atlas[seen].mean(axis=0)
     assert np.all(np.abs(gathered - person) < 30), (gathered, person)
+
+
+def _texture_error_at(native, take, manifest, frame, atlas, camera, video):
+    """Mean colour difference (0..255) between an atlas and frame `frame` of the video at the mesh's
+    vertices that face the camera there and fall inside the person's mask."""
+    import cv2
+
+    record = next(f for f in manifest["frames"] if f["index"] == frame)
+    mesh_file = os.path.join(take, manifest["body_model"]["mesh"]["file"])
+    mesh = native.read_body_mesh(mesh_file)
+    world, normals = native.pose_body_mesh(mesh_file, manifest["body_model"], record["pose"])
+    R, t = np.array(camera.R), np.array(camera.t).ravel()
+    cam, facing_n = world @ R.T + t, normals @ R.T
+    pixels = np.array([camera.project(p) for p in world])
+    facing = np.einsum("ij,ij->i", facing_n, -cam / np.linalg.norm(cam, axis=1, keepdims=True)) > 0.5
+    video.set(cv2.CAP_PROP_POS_FRAMES, frame)
+    ok, image = video.read()
+    mask = native.read_mask(os.path.join(take, record["mask"])) > 0
+    h, w = mask.shape
+    uv = np.zeros((len(world), 2))
+    uv[mesh["triangles"].ravel()] = np.asarray(mesh["corner_uv"]).reshape(-1, 2)
+    px = np.round(pixels).astype(int)
+    inside = facing & (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
+    inside[inside] &= mask[px[inside, 1], px[inside, 0]]
+    n = atlas.shape[0]
+    tx = np.clip((uv[inside, 0] * n).astype(int), 0, n - 1)
+    ty = np.clip(((1 - uv[inside, 1]) * n).astype(int), 0, n - 1)
+    real = image[px[inside, 1], px[inside, 0]].astype(float)
+    return float(np.abs(atlas[ty, tx].astype(float) - real).mean()), int(inside.sum())
+
+
+def test_per_frame_textures_hold_the_moment(native, captured, clip, tmp_path):
+    """Frames left out of the texture: their per-frame textures, gathered from the frames around them,
+    match them better than the whole clip's atlas does; every frame of the range has one."""
+    import cv2
+
+    take, _ = captured
+    held_take = str(tmp_path / "held")
+    report = native.texture_take(take, output=held_take, hold_out_every=10)
+    manifest = native.read_take(held_take)
+    frames = manifest["body_model"]["texture"]["frames"]
+    assert report["frame_textures"] == frames["last"] - frames["first"] + 1 >= 50
+    for index in range(frames["first"], frames["last"] + 1):
+        assert os.path.isfile(os.path.join(held_take, frames["pattern"] % index)), index
+    camera = {c.name: c for c in native.read_calibration(os.path.join(clip, "calibration.json"))}["cam1"]
+    video = cv2.VideoCapture(os.path.join(clip, "cam1.mp4"))
+    clip_atlas = cv2.resize(cv2.imread(os.path.join(held_take, "texture.png")), (frames["size"],) * 2,
+                            interpolation=cv2.INTER_AREA)
+    tracked = [f["index"] for f in manifest["frames"] if f.get("pose") and f["pose"]["source"] == "flow"]
+    moment, whole = [], []
+    for frame in tracked[::10]:  # the held-out frames
+        atlas = cv2.imread(os.path.join(held_take, frames["pattern"] % frame))
+        error, count = _texture_error_at(native, held_take, manifest, frame, atlas, camera, video)
+        assert count > 300
+        moment.append(error)
+        whole.append(_texture_error_at(native, held_take, manifest, frame, clip_atlas, camera, video)[0])
+    assert np.mean(moment) < 0.9 * np.mean(whole), (moment, whole)
+    # What the importer shows: the sequence while every file is there and the frames follow the video.
+    assert double.frame_textures(held_take, manifest)["first"] == frames["first"]
+    mocap = dict(manifest, source=dict(manifest["source"], codec="bvh"))
+    assert double.frame_textures(held_take, mocap) is None
+    os.remove(os.path.join(held_take, frames["pattern"] % frames["last"]))
+    assert double.frame_textures(held_take, manifest) is None
 
 
 def _mesh_iou(native, take, manifest, camera):

@@ -176,6 +176,7 @@ def cmd_texture(args):
     report = native.texture_take(os.path.abspath(args.take), output=os.path.abspath(args.output) if args.output else "",
                                  size=args.size, stride=args.stride, hold_out_every=args.hold_out_every,
                                  robust_scale=args.robust, sharpness_floor=0.0 if args.no_sharpness else 0.05,
+                                 frame_window=args.frame_window, frame_texture_size=args.frame_size,
                                  progress=ProgressLine(not args.quiet))
     print(json.dumps({"take": os.path.abspath(args.output or args.take), **report}, indent=1))
     return 0
@@ -201,7 +202,8 @@ def cmd_render(args):
     try:
         summary = render.render(native, args.take, args.output, view, background=args.background,
                                 colour=args.colour, image=args.image, engine=args.engine, samples=args.samples,
-                                scale=args.scale, frames=frames, progress=ProgressLine(not args.quiet))
+                                scale=args.scale, frames=frames, progress=ProgressLine(not args.quiet),
+                                frame_textures=not args.clip_texture)
     except (ValueError, RuntimeError) as exc:
         sys.stderr.write(f"kagemusha render: {exc}\n")
         return EXIT_BAD_INPUT
@@ -455,6 +457,9 @@ def build_parser():
                    help="second pass weighing each sample by its agreement with the first (colour scale 0..1, "
                         "e.g. 0.08; default 0: off, one pass)")
     p.add_argument("--no-sharpness", action="store_true", help="do not favour the sharper views of a texel")
+    p.add_argument("--frame-window", type=int, default=5, metavar="N",
+                   help="per-frame textures from the tracked frames within N of each frame (default 5; 0: none)")
+    p.add_argument("--frame-size", type=int, default=512, help="per-frame texture size in texels (default 512)")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=cmd_texture)
 
@@ -474,6 +479,8 @@ def build_parser():
     p.add_argument("--image", help="background image for --background image")
     p.add_argument("--scale", type=float, default=1.0, help="output size as a share of the source's (e.g. 0.5)")
     p.add_argument("--frames", metavar="A:B", help="source frames A..B-1 (default: every posed frame)")
+    p.add_argument("--clip-texture", action="store_true",
+                   help="the whole clip's atlas on every frame, not the take's per-frame textures")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=cmd_render)
 

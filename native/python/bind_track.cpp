@@ -355,7 +355,8 @@ void bind_track(py::module_& m) {
   m.def(
       "texture_take",
       [](const std::filesystem::path& take, const std::string& output, int size, int stride, int hold_out_every,
-         double robust_scale, double sharpness_floor, const py::object& progress) {
+         double robust_scale, double sharpness_floor, int frame_window, int frame_texture_size, double frame_prior,
+         const py::object& progress) {
         TextureJobOptions o;
         o.take = take;
         o.output_take = output;
@@ -364,14 +365,21 @@ void bind_track(py::module_& m) {
         o.texture.sharpness_floor = sharpness_floor;
         o.stride = stride;
         o.hold_out_every = hold_out_every;
+        o.frame_window = frame_window;
+        o.frame_texture_size = frame_texture_size;
+        o.frame_prior = frame_prior;
         const TextureJobReport r =
             python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_texture_job(o, cb); });
         return json_to_python(r.to_json());
       },
       py::arg("take"), py::arg("output") = "", py::arg("size") = 1024, py::arg("stride") = 1,
       py::arg("hold_out_every") = 0, py::arg("robust_scale") = TextureSettings{}.robust_scale,
-      py::arg("sharpness_floor") = TextureSettings{}.sharpness_floor, py::arg("progress") = nullptr,
-      "Gather the body mesh's texture atlas from a tracked take (texture.exr/.png, texture_confidence.png).");
+      py::arg("sharpness_floor") = TextureSettings{}.sharpness_floor,
+      py::arg("frame_window") = TextureJobOptions{}.frame_window,
+      py::arg("frame_texture_size") = TextureJobOptions{}.frame_texture_size,
+      py::arg("frame_prior") = TextureJobOptions{}.frame_prior, py::arg("progress") = nullptr,
+      "Gather the body mesh's texture atlas from a tracked take (texture.exr/.png, texture_confidence.png) and, "
+      "with frame_window > 0, a texture per frame from the frames around it (texture_frames/).");
   m.def(
       "detect_take_keypoints",
       [](const std::filesystem::path& take, const std::string& output, const std::string& model,

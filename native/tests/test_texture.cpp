@@ -31,11 +31,21 @@ struct FacingBody {
     pose_body_mesh(shape, mesh, pose, positions, normals);
     labels = render_model(shape, forward_kinematics(shape, pose), camera, false);
   }
+  // A frame of one colour all over.
+  cv::Mat painted(const cv::Scalar& bgr) const { return cv::Mat(camera.height, camera.width, CV_8UC3, bgr); }
   // `image` taken as a frame of this scene: the body where the model shows it.
   void show(TextureAccumulator& atlas, const cv::Mat& image) const {
     atlas.add_frame(positions, normals, image, labels.mask(), camera);
   }
 };
+
+// Plain weighted-mean settings (no sharpness weights: the painted frames have no detail).
+TextureSettings plain_settings(int size) {
+  TextureSettings settings;
+  settings.size = size;
+  settings.sharpness_floor = 0;
+  return settings;
+}
 
 TEST(Texture, SeenTexelsTakeTheirPartsColourAndTheFillCoversTheCharts) {
   const FacingBody body(640, 480);
@@ -89,11 +99,8 @@ TEST(Texture, SeenTexelsTakeTheirPartsColourAndTheFillCoversTheCharts) {
 TEST(Texture, TheRobustPassKeepsAFewWrongFramesFromSmearingTheColour) {
   const FacingBody body(320, 240);
   // Eight frames show the person grey; two (a tracking slip onto the background) bright red.
-  const cv::Mat right(body.camera.height, body.camera.width, CV_8UC3, cv::Scalar(128, 128, 128));
-  const cv::Mat wrong(body.camera.height, body.camera.width, CV_8UC3, cv::Scalar(30, 30, 230));
-  TextureSettings settings;
-  settings.size = 256;
-  settings.sharpness_floor = 0;
+  const cv::Mat right = body.painted({128, 128, 128}), wrong = body.painted({30, 30, 230});
+  TextureSettings settings = plain_settings(256);
   TextureAccumulator plain(body.mesh, settings);
   for (int i = 0; i < 10; ++i) body.show(plain, i < 8 ? right : wrong);
   settings.robust_scale = 0.08;
@@ -113,6 +120,52 @@ TEST(Texture, TheRobustPassKeepsAFewWrongFramesFromSmearingTheColour) {
   EXPECT_GT(plain_error, 30.0);  // a fifth of the way to red
   EXPECT_LT(robust_error, 0.25 * plain_error) << plain_error << " vs " << robust_error;
   EXPECT_THROW(robust.set_reference(cv::Mat(10, 10, CV_32FC3)), InputError);
+}
+
+// A per-frame texture: the person changes colour halfway through a clip; the
+// atlas of a moment, gathered from the frames around it and leaning on the
+// whole clip's (the mean of both colours), shows the colour of that moment
+// where the window saw the texel and the clip's where it did not.
+TEST(Texture, AMomentsTextureShowsThatMomentAndFallsBackOnTheClip) {
+  const FacingBody body(320, 240);
+  const cv::Mat grey = body.painted({128, 128, 128}), blue = body.painted({200, 60, 40});
+  const TextureSettings settings = plain_settings(256);
+  TextureAccumulator clip(body.mesh, settings), window(body.mesh, settings);
+  std::vector<TextureSamples> frames;
+  for (int i = 0; i < 10; ++i)
+    frames.push_back(clip.sample_frame(body.positions, body.normals, i < 5 ? grey : blue, body.labels.mask(),
+                                       body.camera));
+  for (const TextureSamples& f : frames) clip.add(f);
+  const cv::Mat clip_colour = clip.colour(), clip_weight = clip.confidence() / clip.frames();
+  // The window around frame 1 sees frames 0..3 (grey).
+  for (int i = 0; i <= 3; ++i) window.add(frames[i]);
+  const cv::Mat moment = blend_with_prior(window, clip_colour, clip_weight);
+  const cv::Mat seen = clip.confidence() > 0;
+  double seen_error = 0, unseen_error = 0;
+  int seen_n = 0, unseen_n = 0;
+  for (int y = 0; y < 256; ++y)
+    for (int x = 0; x < 256; ++x) {
+      const cv::Vec3f got = moment.at<cv::Vec3f>(y, x) * 255.0f;
+      if (seen.at<uint8_t>(y, x)) {
+        // 4 frames of grey against one average frame of the clip's mean: 4/5 of the way to grey.
+        const cv::Vec3f want = 0.8f * cv::Vec3f(128, 128, 128) + 0.2f * clip_colour.at<cv::Vec3f>(y, x) * 255.0f;
+        seen_error += cv::norm(got - want), ++seen_n;
+      } else {
+        unseen_error += cv::norm(got - clip_colour.at<cv::Vec3f>(y, x) * 255.0f), ++unseen_n;
+      }
+    }
+  ASSERT_GT(seen_n, 1000);
+  ASSERT_GT(unseen_n, 1000);
+  EXPECT_LT(seen_error / seen_n, 1.0);
+  EXPECT_LT(unseen_error / unseen_n, 1e-3);
+  // Sample-then-add is add_frame; clear() forgets.
+  TextureAccumulator direct(body.mesh, settings);
+  body.show(direct, grey);
+  window.clear();
+  EXPECT_EQ(window.frames(), 0);
+  window.add(frames[0]);
+  EXPECT_LT(cv::norm(window.colour(), direct.colour(), cv::NORM_INF), 1e-6);
+  EXPECT_THROW(blend_with_prior(window, cv::Mat(8, 8, CV_32FC3), clip_weight), InputError);
 }
 
 TEST(Texture, RejectsMismatchedInput) {

@@ -8,7 +8,8 @@ the body mesh with every vertex and triangle of the take's mesh file, a UV map,
 a vertex group per part, an Armature modifier; at FRAME the skinned mesh in
 Blender lies where the native skinning of that frame's pose puts it (exactly
 where one part holds a vertex, within 2 cm at the 95th percentile where parts
-blend); the import undoes in one step. Prints "IMPORT OK" and the import time.
+blend); the material shows the per-frame textures as an image sequence, file number = scene
+frame; the import undoes in one step. Prints "IMPORT OK" and the import time.
 """
 import os
 import sys
@@ -63,6 +64,17 @@ print("import %.2f s; skinning error: one part %.2f mm max, all %.1f mm p95, %.1
       % (seconds, error[single].max() * 1000, np.percentile(error, 95) * 1000, error.max() * 1000))
 assert error[single].max() < 0.002, error[single].max()
 assert np.percentile(error, 95) < 0.02, np.percentile(error, 95)
+
+# The take's per-frame textures are an image sequence showing file number = scene frame.
+frames = manifest["body_model"]["texture"]["frames"]
+node = bpy.data.materials["KagemushaSkin"].node_tree.nodes["KagemushaAtlas"]
+assert node.image.source == "SEQUENCE", node.image.source
+user = node.image_user
+for f in (frames["first"], frame, frames["last"]):
+    number = min(max(f - user.frame_start + 1, 0), user.frame_duration) + user.frame_offset
+    assert number == f, (f, number)
+assert os.path.samefile(node.image.filepath_from_user(image_user=user),
+                        os.path.join(take, frames["pattern"] % frames["first"]))
 
 # One undo step takes the whole import back.
 bpy.ops.ed.undo_push(message="after import")

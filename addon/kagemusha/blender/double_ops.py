@@ -41,7 +41,9 @@ def build_mesh(context, native, take, manifest, armature):
             group.add([index], weight, "REPLACE")
     modifier = obj.modifiers.new("Armature", "ARMATURE")
     modifier.object = armature
-    obj.data.materials.append(_skin_material(double.texture_path(take, manifest)))
+    use_frames = getattr(context.scene.kagemusha, "use_frame_textures", True)
+    obj.data.materials.append(_skin_material(double.texture_path(take, manifest),
+                                             double.frame_textures(take, manifest) if use_frames else None))
     assert set(part_names) <= set(names), "armature bones and mesh parts differ"
     return obj
 
@@ -51,8 +53,9 @@ def _part_order(native):
     return [bone["name"] for bone in native.body_rest_bones(None)]
 
 
-def _skin_material(texture_path=None):
-    """The double's material: the take's baked atlas when it has one, else a plain skin tone."""
+def _skin_material(texture_path=None, frame_textures=None):
+    """The double's material: the take's per-frame atlases (an image sequence, frame for frame with
+    the scene) or its baked atlas when it has one, else a plain skin tone."""
     material = bpy.data.materials.get(MATERIAL_NAME) or bpy.data.materials.new(MATERIAL_NAME)
     material.use_nodes = True
     nodes = material.node_tree.nodes
@@ -64,10 +67,25 @@ def _skin_material(texture_path=None):
         node = nodes.get("KagemushaAtlas") or nodes.new("ShaderNodeTexImage")
         node.name = "KagemushaAtlas"
         node.image = bpy.data.images.load(texture_path, check_existing=True)
+        if frame_textures:
+            _use_frame_textures(node, frame_textures)
         node.interpolation = "Linear"
         material.node_tree.links.new(node.outputs["Color"], bsdf.inputs["Base Color"])
         bsdf.inputs["Roughness"].default_value = 0.8
     return material
+
+
+def _use_frame_textures(node, frames):
+    """Scene frame f shows the atlas file numbered f: Blender takes file number
+    (f - frame_start + 1) + frame_offset of a sequence, held at the ends of its duration."""
+    image = bpy.data.images.load(frames["first_path"], check_existing=True)
+    image.source = "SEQUENCE"
+    node.image = image
+    user = node.image_user
+    user.frame_start = frames["first"]
+    user.frame_offset = frames["first"] - 1
+    user.frame_duration = frames["last"] - frames["first"] + 1
+    user.use_auto_refresh = True
 
 
 def build_action(armature, manifest, name=ACTION_NAME, assign=True):

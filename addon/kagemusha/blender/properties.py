@@ -61,6 +61,10 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
         name="Fit Surface", description="Fit the body mesh's surface to the person's masks after tracking, so the "
         "double has their outline (clothes, hair), not the part solids' (docs/body-mesh.md)",
         default=True)
+    use_frame_textures: bpy.props.BoolProperty(
+        name="Per-Frame Texture", description="Import the take's texture of every frame (gathered from the frames "
+        "around it: the folds and shading of the moment) as an image sequence; off: the whole clip's atlas",
+        default=True)
 
     # Motion: edits
     edit_file: bpy.props.StringProperty(

@@ -3,7 +3,7 @@
     blender -b --factory-startup --python render_script.py -- SETTINGS.json
 
 SETTINGS: {"addon_root", "take", "frames_dir", "view": {"orbit", "elevation", "distance", "calibration",
-"camera", "source"}, "engine", "samples", "scale", "first", "last"}. Writes RGBA PNG frames
+"camera", "source"}, "engine", "samples", "scale", "first", "last", "frame_textures"}. Writes RGBA PNG frames
 (transparent film: the caller composites the background) named by source frame number, and
 prints one line "KAGEMUSHA_RENDER {json}" with what it rendered.
 """
@@ -27,6 +27,7 @@ for name in ("Cube", "Light", "Camera"):  # the factory scene's own objects
         bpy.data.objects.remove(bpy.data.objects[name], do_unlink=True)
 scene = bpy.context.scene
 scene.kagemusha.take_dir = settings["take"]
+scene.kagemusha.use_frame_textures = settings.get("frame_textures", True)
 started = time.monotonic()
 if bpy.ops.kagemusha.import_take() != {"FINISHED"}:
     sys.exit("import failed")

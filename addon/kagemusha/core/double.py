@@ -36,6 +36,23 @@ def texture_path(take_dir, manifest):
     return path if os.path.isfile(path) else None
 
 
+def frame_textures(take_dir, manifest):
+    """The take's per-frame textures (body_model.texture.frames: one sRGB JPEG atlas per source
+    frame, gathered from the frames around it) as {"first_path", "first", "last"}, or None when the
+    take has none, they are incomplete, or its frames no longer follow the video (a mocap clip's
+    frame i is not the video's frame i, so the video's textures of the moment do not belong to it)."""
+    from . import motion_takes
+
+    frames = ((manifest.get("body_model") or {}).get("texture") or {}).get("frames")
+    if not frames or not motion_takes.frames_follow_video(manifest):
+        return None
+    first, last = int(frames["first"]), int(frames["last"])
+    paths = [os.path.join(take_dir, frames["pattern"] % i) for i in (first, last)]
+    if last < first or not all(os.path.isfile(p) for p in paths):
+        return None
+    return {"first_path": paths[0], "first": first, "last": last}
+
+
 def rest_mesh(native, take_dir, manifest):
     """Vertices and normals at the armature's rest, in the Blender rest frame, plus the mesh arrays."""
     path = mesh_path(take_dir, manifest)

@@ -33,9 +33,10 @@ def parse_colour(text):
 
 
 def render(native, take, output, view, background="color", colour="grey", image=None, engine="eevee", samples=32,
-           scale=1.0, frames=None, blender="blender", progress=None):
+           scale=1.0, frames=None, blender="blender", progress=None, frame_textures=True):
     """Render; returns a summary dict. `view`: {"source": True} or {"orbit", "elevation", "distance"} or
-    {"calibration", "camera"}. Raises ValueError for choices that cannot work."""
+    {"calibration", "camera"}. `frame_textures`: the take's per-frame textures where it has them (else the
+    whole clip's atlas). Raises ValueError for choices that cannot work."""
     manifest = native.read_take(take)
     if background == "plate" and not motion_takes.frames_follow_video(manifest):
         raise ValueError("this take's motion was not filmed (it comes from %s): it has no plate; use --background "
@@ -51,7 +52,8 @@ def render(native, take, output, view, background="color", colour="grey", image=
     try:
         settings_path = os.path.join(work, "settings.json")
         json.dump({"addon_root": ADDON_ROOT, "take": os.path.abspath(take), "frames_dir": work, "view": view,
-                   "engine": engine, "samples": samples, "scale": scale, "first": first, "last": last},
+                   "engine": engine, "samples": samples, "scale": scale, "first": first, "last": last,
+                   "frame_textures": bool(frame_textures)},
                   open(settings_path, "w"))
         if progress:
             progress(0.05, "rendering in Blender")

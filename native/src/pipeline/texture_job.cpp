@@ -1,7 +1,9 @@
 #include "kagemusha/pipeline/texture_job.h"
 
-#include <optional>
 #include <cmath>
+#include <cstdio>
+#include <deque>
+#include <optional>
 
 #include <ImfRgbaFile.h>
 #include <opencv2/imgcodecs.hpp>
@@ -29,10 +31,92 @@ void write_png(const fs::path& path, const cv::Mat& image) {
   write_file_atomic(path, std::string(bytes.begin(), bytes.end()));
 }
 
+// The posed mesh of one tracked frame, with that frame's image and mask.
+struct FrameView {
+  cv::Mat image, mask;
+  std::vector<Eigen::Vector3f> positions, normals;
+};
+
+class FrameViews {
+ public:
+  FrameViews(const Take& take, const fs::path& take_dir, const BodyShape& shape, const BodyMesh& mesh)
+      : take_(take), dir_(take_dir), shape_(shape), mesh_(mesh), video_(take.source.path) {}
+
+  const FrameView& load(const TakeFrame& f) {
+    if (video_.position() != f.index) video_.seek(f.index);
+    if (!video_.read(view_.image))
+      throw VideoError(take_.source.path + ": the video ends before frame " + std::to_string(f.index));
+    view_.mask = f.mask.empty() ? cv::Mat() : read_mask_png(dir_ / f.mask);
+    const BodyPose pose = pose_world_to_camera(pose_from_json(*f.pose, "tracked pose"), take_.camera);
+    pose_body_mesh(shape_, mesh_, pose, view_.positions, view_.normals);
+    return view_;
+  }
+
+ private:
+  const Take& take_;
+  fs::path dir_;
+  const BodyShape& shape_;
+  const BodyMesh& mesh_;
+  VideoSource video_;
+  FrameView view_;
+};
+
+std::string frame_texture_name(int index) {
+  char name[32];
+  std::snprintf(name, sizeof name, "texture_frames/%06d.jpg", index);
+  return name;
+}
+
+// Per-frame textures (TextureJobOptions::frame_window) for every take frame
+// from `first` to `last` (the tracked range: held-out frames get theirs from
+// the frames around them), written into `dir`; returns how many. The window
+// of sampled frames slides along, each frame sampled once.
+int write_frame_textures(const TextureJobOptions& o, const Take& take, const std::vector<size_t>& use, int first,
+                         int last, FrameViews& views, const BodyMesh& mesh, const CameraModel& camera,
+                         const cv::Mat& clip_colour, const cv::Mat& clip_confidence, int clip_frames,
+                         const fs::path& dir, const ProgressCallback& progress) {
+  TextureSettings settings = o.texture;
+  settings.size = o.frame_texture_size;
+  TextureAccumulator window(mesh, settings);
+  const cv::Size size(settings.size, settings.size);
+  cv::Mat prior, prior_weight;
+  cv::resize(clip_colour, prior, size, 0, 0, cv::INTER_AREA);
+  cv::resize(clip_confidence, prior_weight, size, 0, 0, cv::INTER_AREA);
+  prior_weight *= o.frame_prior / std::max(1, clip_frames);  // one average frame's weight, times frame_prior
+
+  fs::create_directories(dir / "texture_frames");
+  std::deque<std::pair<int, TextureSamples>> samples;
+  size_t next = 0;
+  int written = 0;
+  for (const TakeFrame& record : take.frames) {
+    const int f = record.index;
+    if (f < first || f > last) continue;
+    report_progress(progress, 0.5 + 0.45 * (f - first) / std::max(1, last - first + 1),
+                    "per-frame textures, frame " + std::to_string(f));
+    for (; next < use.size() && take.frames[use[next]].index <= f + o.frame_window; ++next) {
+      const FrameView& v = views.load(take.frames[use[next]]);
+      samples.emplace_back(take.frames[use[next]].index,
+                           window.sample_frame(v.positions, v.normals, v.image, v.mask, camera));
+    }
+    while (!samples.empty() && samples.front().first < f - o.frame_window) samples.pop_front();
+    window.clear();
+    for (const auto& s : samples) window.add(s.second);
+    cv::Mat bgr8;
+    blend_with_prior(window, prior, prior_weight).convertTo(bgr8, CV_8UC3, 255.0);
+    std::vector<uchar> bytes;
+    if (!cv::imencode(".jpg", bgr8, bytes, {cv::IMWRITE_JPEG_QUALITY, o.frame_jpeg_quality}))
+      throw FileError("cannot encode a per-frame texture");
+    write_file_atomic(dir / frame_texture_name(f), std::string(bytes.begin(), bytes.end()));
+    ++written;
+  }
+  return written;
+}
+
 }  // namespace
 
 nlohmann::json TextureJobReport::to_json() const {
-  return {{"frames_used", frames_used}, {"seen_share", seen_share}, {"seconds", seconds}};
+  return {{"frames_used", frames_used}, {"frame_textures", frame_textures}, {"seen_share", seen_share},
+          {"seconds", seconds}};
 }
 
 void write_texture_exr(const fs::path& path, const cv::Mat& bgr_linear) {
@@ -67,41 +151,41 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   TextureAccumulator first_pass(mesh, o.texture);
 
   std::vector<size_t> use;
-  int tracked = 0;
+  int tracked = 0, first_tracked = 0, last_tracked = 0;
   for (size_t i = 0; i < take.frames.size(); ++i) {
     const TakeFrame& f = take.frames[i];
     if (!f.pose || f.pose->value("source", "") != "flow") continue;
+    if (tracked == 0) first_tracked = f.index;
+    last_tracked = f.index;
     const bool held_out = o.hold_out_every > 0 && tracked % o.hold_out_every == 0;
     if (!held_out && tracked % o.stride == 0) use.push_back(i);
     ++tracked;
   }
   if (use.empty()) throw InputError(o.take.string() + ": no tracked frame to take textures from; run ./kagemusha track first");
 
-  VideoSource video(take.source.path);
+  if (o.frame_window > 0 && (o.frame_texture_size < 64 || o.frame_texture_size > 8192))
+    throw InputError("texture: the per-frame texture size must be 64 to 8192 texels");
+  if (o.frame_jpeg_quality < 1 || o.frame_jpeg_quality > 100) throw InputError("texture: JPEG quality is 1 to 100");
+
+  FrameViews views(take, o.take, shape, mesh);
   const bool robust = o.texture.robust_scale > 0;
+  const double clip_span = o.frame_window > 0 ? 0.5 : 0.9;
   auto gather = [&](TextureAccumulator& into, double from, double span, const std::string& what) {
-    cv::Mat image;
-    std::vector<Eigen::Vector3f> positions, normals;
     for (size_t k = 0; k < use.size(); ++k) {
       const TakeFrame& f = take.frames[use[k]];
       report_progress(progress, from + span * static_cast<double>(k) / use.size(),
                       what + ", frame " + std::to_string(f.index));
-      if (video.position() != f.index) video.seek(f.index);
-      if (!video.read(image))
-        throw VideoError(take.source.path + ": the video ends before frame " + std::to_string(f.index));
-      const cv::Mat mask = f.mask.empty() ? cv::Mat() : read_mask_png(o.take / f.mask);
-      const BodyPose pose = pose_world_to_camera(pose_from_json(*f.pose, "tracked pose"), take.camera);
-      pose_body_mesh(shape, mesh, pose, positions, normals);
-      into.add_frame(positions, normals, image, mask, camera);
+      const FrameView& v = views.load(f);
+      into.add_frame(v.positions, v.normals, v.image, v.mask, camera);
     }
   };
-  gather(first_pass, 0.0, robust ? 0.45 : 0.9, "texture");
+  gather(first_pass, 0.0, robust ? clip_span / 2 : clip_span, "texture");
   std::optional<TextureAccumulator> second_pass;
   if (robust) {
     // The same frames again, each sample weighed by its agreement with the first pass.
     second_pass.emplace(mesh, o.texture);
     second_pass->set_reference(first_pass.colour());
-    gather(*second_pass, 0.45, 0.45, "texture (robust pass)");
+    gather(*second_pass, clip_span / 2, clip_span / 2, "texture (robust pass)");
   }
   const TextureAccumulator& atlas = second_pass ? *second_pass : first_pass;
   const cv::Mat confidence = atlas.confidence(), charts = atlas.chart_mask();
@@ -125,17 +209,42 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   cv::minMaxLoc(confidence, nullptr, &top);
   confidence.convertTo(confidence8, CV_8U, top > 0 ? 255.0 / top : 0.0);
 
-  take.body_model.value()["texture"] = {{"exr", "texture.exr"}, {"png", "texture.png"},
-                                        {"confidence", "texture_confidence.png"}, {"size", o.texture.size},
-                                        {"colour_space", "linear Rec.709 (EXR), sRGB (PNG)"}};
+  nlohmann::json texture = {{"exr", "texture.exr"}, {"png", "texture.png"},
+                            {"confidence", "texture_confidence.png"}, {"size", o.texture.size},
+                            {"colour_space", "linear Rec.709 (EXR), sRGB (PNG)"}};
+  if (o.frame_window > 0) {
+    texture["frames"] = {{"pattern", "texture_frames/%06d.jpg"}, {"first", first_tracked},
+                         {"last", last_tracked}, {"size", o.frame_texture_size},
+                         {"window", o.frame_window}, {"prior_frames", o.frame_prior}, {"colour_space", "sRGB"}};
+  }
+  take.body_model.value()["texture"] = texture;
+
+  // The per-frame textures go to a folder beside the target first (the stage's
+  // record then holds their count and time) and move into the new take whole.
+  const fs::path target = o.output_take.empty() ? o.take : o.output_take;
+  const fs::path frames_dir = fs::absolute(target).parent_path() / ("." + target.filename().string() + ".frames.tmp");
+  fs::remove_all(frames_dir);
+  struct RemoveOnExit {
+    fs::path dir;
+    ~RemoveOnExit() {
+      std::error_code ignored;
+      fs::remove_all(dir, ignored);
+    }
+  } cleanup{frames_dir};
+  if (o.frame_window > 0)
+    rep.frame_textures = write_frame_textures(o, take, use, first_tracked, last_tracked, views, mesh, camera, filled,
+                                              confidence, atlas.frames(), frames_dir, progress);
   rep.seconds = seconds_since(t0);
   record_stage(take, "texture",
                {{"size", o.texture.size}, {"stride", o.stride}, {"hold_out_every", o.hold_out_every},
                 {"min_facing", o.texture.min_facing}, {"robust_scale", o.texture.robust_scale},
-                {"sharpness_floor", o.texture.sharpness_floor}},
+                {"sharpness_floor", o.texture.sharpness_floor}, {"frame_window", o.frame_window},
+                {"frame_texture_size", o.frame_texture_size}, {"frame_prior", o.frame_prior}},
                rep.seconds, rep.to_json());
   report_progress(progress, 0.95, "writing the textures");
-  write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take, [&](const fs::path& staging) {
+  write_updated_take(o.take, target, take, [&](const fs::path& staging) {
+    fs::remove_all(staging / "texture_frames");  // an earlier run's, perhaps of another range
+    if (o.frame_window > 0) fs::rename(frames_dir / "texture_frames", staging / "texture_frames");
     write_texture_exr(staging / "texture.exr", linear);
     write_png(staging / "texture.png", preview);
     write_png(staging / "texture_confidence.png", confidence8);

@@ -66,6 +66,12 @@ TextureAccumulator::TextureAccumulator(const BodyMesh& mesh, const TextureSettin
 void TextureAccumulator::add_frame(const std::vector<Eigen::Vector3f>& positions,
                                    const std::vector<Eigen::Vector3f>& normals, const cv::Mat& image,
                                    const cv::Mat& mask, const CameraModel& camera) {
+  add(sample_frame(positions, normals, image, mask, camera));
+}
+
+TextureSamples TextureAccumulator::sample_frame(const std::vector<Eigen::Vector3f>& positions,
+                                                const std::vector<Eigen::Vector3f>& normals, const cv::Mat& image,
+                                                const cv::Mat& mask, const CameraModel& camera) const {
   if (positions.size() != mesh_.positions.size() || normals.size() != positions.size())
     throw InputError("texture: the posed mesh does not match the body mesh");
   if (image.empty() || image.type() != CV_8UC3) throw InputError("texture: frames must be 8-bit BGR");
@@ -74,6 +80,7 @@ void TextureAccumulator::add_frame(const std::vector<Eigen::Vector3f>& positions
   const bool robust = !reference_.empty() && settings_.robust_scale > 0;
   const float inv_scale2 = robust ? static_cast<float>(1.0 / (settings_.robust_scale * settings_.robust_scale)) : 0.f;
   const int n = settings_.size;
+  TextureSamples out{cv::Mat(n, n, CV_32FC3, cv::Scalar::all(0)), cv::Mat(n, n, CV_32F, cv::Scalar(0))};
   for (int y = 0; y < n; ++y)
     for (int x = 0; x < n; ++x) {
       const int t = triangle_of_texel_.at<int>(y, x);
@@ -100,10 +107,24 @@ void TextureAccumulator::add_frame(const std::vector<Eigen::Vector3f>& positions
         const cv::Vec3f d = sample - reference_.at<cv::Vec3f>(y, x);
         w /= 1.0f + d.dot(d) / 3.0f * inv_scale2;
       }
-      sum_colour_.at<cv::Vec3f>(y, x) += w * sample;
-      sum_weight_.at<float>(y, x) += w;
+      out.weighted_colour.at<cv::Vec3f>(y, x) = w * sample;
+      out.weight.at<float>(y, x) = w;
     }
+  return out;
+}
+
+void TextureAccumulator::add(const TextureSamples& samples) {
+  if (samples.weight.size() != sum_weight_.size())
+    throw InputError("texture: the samples are for an atlas of another size");
+  sum_colour_ += samples.weighted_colour;
+  sum_weight_ += samples.weight;
   ++frames_;
+}
+
+void TextureAccumulator::clear() {
+  sum_colour_.setTo(cv::Scalar::all(0));
+  sum_weight_.setTo(cv::Scalar(0));
+  frames_ = 0;
 }
 
 void TextureAccumulator::set_reference(const cv::Mat& colour) {
@@ -128,6 +149,20 @@ cv::Mat TextureAccumulator::chart_mask() const {
   cv::Mat m;
   cv::compare(triangle_of_texel_, -1, m, cv::CMP_GT);
   return m;
+}
+
+cv::Mat blend_with_prior(const TextureAccumulator& window, const cv::Mat& prior, const cv::Mat& prior_weight) {
+  const cv::Mat colour = window.colour(), weight = window.confidence();
+  if (prior.size() != colour.size() || prior.type() != CV_32FC3 || prior_weight.size() != colour.size() ||
+      prior_weight.type() != CV_32F)
+    throw InputError("texture: the prior must be a CV_32FC3 colour and a CV_32F weight of the window's size");
+  cv::Mat out(colour.size(), CV_32FC3);
+  for (int y = 0; y < out.rows; ++y)
+    for (int x = 0; x < out.cols; ++x) {
+      const float w = weight.at<float>(y, x), p = std::max(prior_weight.at<float>(y, x), 1e-12f);
+      out.at<cv::Vec3f>(y, x) = (w * colour.at<cv::Vec3f>(y, x) + p * prior.at<cv::Vec3f>(y, x)) / (w + p);
+    }
+  return out;
 }
 
 cv::Mat fill_unseen(const cv::Mat& colour, const cv::Mat& confidence, const cv::Mat& chart_mask,

@@ -18,10 +18,22 @@ struct TextureJobOptions {
   TextureSettings texture;
   int stride = 1;                     // every Nth tracked frame
   int hold_out_every = 0;             // > 0: leave every Nth tracked frame out (for checking)
+  // Per-frame textures (body_model.texture.frames, docs/take-format.md): for
+  // every frame of the tracked range, the atlas gathered from the tracked
+  // frames within +-frame_window of it, leaning on the whole clip's atlas by
+  // frame_prior average frames' worth, so the folds and shading of the moment
+  // show and a tracking error that persists for a few frames lands its colour
+  // where the model is then. On the ground-truth walk's held-out frames:
+  // +1 dB in the person's mask, +3 dB where render and person overlap.
+  int frame_window = 5;               // <= 0: no per-frame textures
+  int frame_texture_size = 512;
+  double frame_prior = 1.0;
+  int frame_jpeg_quality = 90;
 };
 
 struct TextureJobReport {
   int frames_used = 0;
+  int frame_textures = 0;             // per-frame atlases written
   double seen_share = 0.0;            // chart texels seen in at least one frame
   double seconds = 0.0;
   nlohmann::json to_json() const;

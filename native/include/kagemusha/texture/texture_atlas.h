@@ -34,6 +34,14 @@ struct TextureSettings {
   double sharpness_floor = 0.05;  // <= 0: no sharpness weighting
 };
 
+// One frame's contribution to an atlas: per texel the weighted colour sum and
+// the weight (CV_32FC3, CV_32F). Kept apart so a moving window of frames can
+// be summed without gathering each frame again.
+struct TextureSamples {
+  cv::Mat weighted_colour;
+  cv::Mat weight;
+};
+
 class TextureAccumulator {
  public:
   TextureAccumulator(const BodyMesh& mesh, const TextureSettings& settings = {});
@@ -43,6 +51,14 @@ class TextureAccumulator {
   // be empty) and the camera (its own frame: R = I, t = 0).
   void add_frame(const std::vector<Eigen::Vector3f>& positions, const std::vector<Eigen::Vector3f>& normals,
                  const cv::Mat& image, const cv::Mat& mask, const CameraModel& camera);
+
+  // What add_frame would add for that frame, without adding it.
+  TextureSamples sample_frame(const std::vector<Eigen::Vector3f>& positions,
+                              const std::vector<Eigen::Vector3f>& normals, const cv::Mat& image, const cv::Mat& mask,
+                              const CameraModel& camera) const;
+  void add(const TextureSamples& samples);
+  // Forget everything added so far (the chart layout stays).
+  void clear();
 
   // Agreement with `colour` (a first pass's colour(), CV_32FC3) weighs the
   // samples from now on (see TextureSettings::robust_scale).
@@ -62,6 +78,13 @@ class TextureAccumulator {
   cv::Mat reference_;          // CV_32FC3 or empty
   int frames_ = 0;
 };
+
+// A moment's texture: the colour `window` (an accumulator over a few frames
+// around that moment) gathered, leaning on `prior` (the whole clip's filled
+// atlas, resized to the window's size) with `prior_weight` per texel (in the
+// accumulator's weight units), so texels the window saw little or not at all
+// take the clip's colour. CV_32FC3, BGR 0..1.
+cv::Mat blend_with_prior(const TextureAccumulator& window, const cv::Mat& prior, const cv::Mat& prior_weight);
 
 // Fill texels never seen: mirrored from the left/right twin part's tile where
 // that was seen, then inpainted within each tile; returns the filled colour.
