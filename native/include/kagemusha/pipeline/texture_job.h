@@ -24,7 +24,8 @@ struct TextureJobOptions {
   // frame_prior average frames' worth, so the folds and shading of the moment
   // show and a tracking error that persists for a few frames lands its colour
   // where the model is then. On the ground-truth walk's held-out frames:
-  // +1 dB in the person's mask, +3 dB where render and person overlap.
+  // 13.69 -> 14.85 dB in the person's mask, 16.54 -> 19.29 dB where render
+  // and person overlap (bench/double).
   int frame_window = 5;               // <= 0: no per-frame textures
   int frame_texture_size = 512;
   double frame_prior = 1.0;
