@@ -8,8 +8,8 @@ the body mesh with every vertex and triangle of the take's mesh file, a UV map,
 a vertex group per part, an Armature modifier; at FRAME the skinned mesh in
 Blender lies where the native skinning of that frame's pose puts it (exactly
 where one part holds a vertex, within 2 cm at the 95th percentile where parts
-blend); the material shows the per-frame textures as an image sequence, file number = scene
-frame; the import undoes in one step. Prints "IMPORT OK" and the import time.
+blend); the material shows the per-frame textures as an image sequence (rendered at FRAME: that
+frame's file); the import undoes in one step. Prints "IMPORT OK" and the import time.
 """
 import os
 import sys
@@ -65,16 +65,40 @@ print("import %.2f s; skinning error: one part %.2f mm max, all %.1f mm p95, %.1
 assert error[single].max() < 0.002, error[single].max()
 assert np.percentile(error, 95) < 0.02, np.percentile(error, 95)
 
-# The take's per-frame textures are an image sequence showing file number = scene frame.
+# The take's per-frame textures are an image sequence whose file number is the scene frame: at FRAME
+# the render (Workbench, unlit texture, small) is the render with that frame's file as a still
+# image, and differs from the one with the next frame's file.
 frames = manifest["body_model"]["texture"]["frames"]
 node = bpy.data.materials["KagemushaSkin"].node_tree.nodes["KagemushaAtlas"]
 assert node.image.source == "SEQUENCE", node.image.source
-user = node.image_user
-for f in (frames["first"], frame, frames["last"]):
-    number = min(max(f - user.frame_start + 1, 0), user.frame_duration) + user.frame_offset
-    assert number == f, (f, number)
-assert os.path.samefile(node.image.filepath_from_user(image_user=user),
-                        os.path.join(take, frames["pattern"] % frames["first"]))
+scene = bpy.context.scene
+scene.camera = bpy.data.objects["KagemushaSourceCamera"]
+scene.render.engine = "BLENDER_WORKBENCH"
+scene.display.shading.light = "FLAT"
+scene.display.shading.color_type = "TEXTURE"
+scene.render.resolution_percentage = 50
+
+
+def render_pixels(image=None):
+    sequence = node.image
+    if image is not None:
+        node.image = bpy.data.images.load(image)
+    path = os.path.join(bpy.app.tempdir, "frame_texture_check.png")
+    scene.render.filepath = path
+    bpy.ops.render.render(write_still=True)
+    node.image = sequence
+    shot = bpy.data.images.load(path)
+    pixels = np.array(shot.pixels[:])
+    bpy.data.images.remove(shot)
+    return pixels
+
+
+scene.frame_set(frame)
+shown = render_pixels()
+this_file = render_pixels(os.path.join(take, frames["pattern"] % frame))
+next_file = render_pixels(os.path.join(take, frames["pattern"] % (frame + 1)))
+assert np.abs(shown - this_file).max() < 1e-6, np.abs(shown - this_file).max()
+assert np.abs(shown - next_file).max() > 1e-3
 
 # One undo step takes the whole import back.
 bpy.ops.ed.undo_push(message="after import")
