@@ -139,7 +139,7 @@ TEST(Texture, AMomentsTextureShowsThatMomentAndFallsBackOnTheClip) {
   const cv::Mat clip_colour = clip.colour(), clip_weight = clip.confidence() / clip.frames();
   // The window around frame 1 sees frames 0..3 (grey).
   for (int i = 0; i <= 3; ++i) window.add(frames[i]);
-  const cv::Mat moment = blend_with_prior(window, clip_colour, clip_weight);
+  const cv::Mat moment = window.colour_with_prior(clip_colour, clip_weight);
   const cv::Mat seen = clip.confidence() > 0;
   double seen_error = 0, unseen_error = 0;
   int seen_n = 0, unseen_n = 0;
@@ -165,7 +165,7 @@ TEST(Texture, AMomentsTextureShowsThatMomentAndFallsBackOnTheClip) {
   EXPECT_EQ(window.frames(), 0);
   window.add(frames[0]);
   EXPECT_LT(cv::norm(window.colour(), direct.colour(), cv::NORM_INF), 1e-6);
-  EXPECT_THROW(blend_with_prior(window, cv::Mat(8, 8, CV_32FC3), clip_weight), InputError);
+  EXPECT_THROW(window.colour_with_prior(cv::Mat(8, 8, CV_32FC3), clip_weight), InputError);
 }
 
 TEST(Texture, RejectsMismatchedInput) {

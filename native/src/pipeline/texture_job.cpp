@@ -61,9 +61,12 @@ class FrameViews {
   FrameView view_;
 };
 
+// Where per-frame texture `index` lives in the take (the manifest names the pattern, printf style).
+constexpr const char* kFrameTexturePattern = "texture_frames/%06d.jpg";
+
 std::string frame_texture_name(int index) {
   char name[32];
-  std::snprintf(name, sizeof name, "texture_frames/%06d.jpg", index);
+  std::snprintf(name, sizeof name, kFrameTexturePattern, index);
   return name;
 }
 
@@ -102,7 +105,7 @@ int write_frame_textures(const TextureJobOptions& o, const Take& take, const std
     window.clear();
     for (const auto& s : samples) window.add(s.second);
     cv::Mat bgr8;
-    blend_with_prior(window, prior, prior_weight).convertTo(bgr8, CV_8UC3, 255.0);
+    window.colour_with_prior(prior, prior_weight).convertTo(bgr8, CV_8UC3, 255.0);
     std::vector<uchar> bytes;
     if (!cv::imencode(".jpg", bgr8, bytes, {cv::IMWRITE_JPEG_QUALITY, o.frame_jpeg_quality}))
       throw FileError("cannot encode a per-frame texture");
@@ -213,7 +216,7 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
                             {"confidence", "texture_confidence.png"}, {"size", o.texture.size},
                             {"colour_space", "linear Rec.709 (EXR), sRGB (PNG)"}};
   if (o.frame_window > 0) {
-    texture["frames"] = {{"pattern", "texture_frames/%06d.jpg"}, {"first", first_tracked},
+    texture["frames"] = {{"pattern", kFrameTexturePattern}, {"first", first_tracked},
                          {"last", last_tracked}, {"size", o.frame_texture_size},
                          {"window", o.frame_window}, {"prior_frames", o.frame_prior}, {"colour_space", "sRGB"}};
   }

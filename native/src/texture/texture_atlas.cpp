@@ -143,26 +143,26 @@ cv::Mat TextureAccumulator::colour() const {
   return out;
 }
 
+cv::Mat TextureAccumulator::colour_with_prior(const cv::Mat& prior, const cv::Mat& prior_weight) const {
+  if (prior.size() != sum_colour_.size() || prior.type() != CV_32FC3 || prior_weight.size() != sum_colour_.size() ||
+      prior_weight.type() != CV_32F)
+    throw InputError("texture: the prior must be a CV_32FC3 colour and a CV_32F weight of the atlas's size");
+  cv::Mat out(sum_colour_.size(), CV_32FC3);
+  for (int y = 0; y < out.rows; ++y)
+    for (int x = 0; x < out.cols; ++x) {
+      const float p = std::max(prior_weight.at<float>(y, x), 1e-12f);
+      out.at<cv::Vec3f>(y, x) = (sum_colour_.at<cv::Vec3f>(y, x) + p * prior.at<cv::Vec3f>(y, x)) /
+                                (sum_weight_.at<float>(y, x) + p);
+    }
+  return out;
+}
+
 cv::Mat TextureAccumulator::confidence() const { return sum_weight_.clone(); }
 
 cv::Mat TextureAccumulator::chart_mask() const {
   cv::Mat m;
   cv::compare(triangle_of_texel_, -1, m, cv::CMP_GT);
   return m;
-}
-
-cv::Mat blend_with_prior(const TextureAccumulator& window, const cv::Mat& prior, const cv::Mat& prior_weight) {
-  const cv::Mat colour = window.colour(), weight = window.confidence();
-  if (prior.size() != colour.size() || prior.type() != CV_32FC3 || prior_weight.size() != colour.size() ||
-      prior_weight.type() != CV_32F)
-    throw InputError("texture: the prior must be a CV_32FC3 colour and a CV_32F weight of the window's size");
-  cv::Mat out(colour.size(), CV_32FC3);
-  for (int y = 0; y < out.rows; ++y)
-    for (int x = 0; x < out.cols; ++x) {
-      const float w = weight.at<float>(y, x), p = std::max(prior_weight.at<float>(y, x), 1e-12f);
-      out.at<cv::Vec3f>(y, x) = (w * colour.at<cv::Vec3f>(y, x) + p * prior.at<cv::Vec3f>(y, x)) / (w + p);
-    }
-  return out;
 }
 
 cv::Mat fill_unseen(const cv::Mat& colour, const cv::Mat& confidence, const cv::Mat& chart_mask,

@@ -67,6 +67,12 @@ class TextureAccumulator {
   cv::Mat colour() const;      // CV_32FC3, BGR in 0..1 (the frames' encoding); black where unseen
   cv::Mat confidence() const;  // CV_32F, the summed weights (0: never seen)
   cv::Mat chart_mask() const;  // CV_8U, 255 where a texel belongs to some triangle
+  // The colour gathered so far leaning on `prior` (CV_32FC3, e.g. the whole
+  // clip's filled atlas resized to this size) with `prior_weight` per texel
+  // (CV_32F, in this accumulator's weight units): texels seen little or not at
+  // all take the prior's colour. For a moment's texture: this accumulator over
+  // a few frames around it, the prior the clip's atlas. CV_32FC3, BGR 0..1.
+  cv::Mat colour_with_prior(const cv::Mat& prior, const cv::Mat& prior_weight) const;
   int frames() const { return frames_; }
 
  private:
@@ -78,13 +84,6 @@ class TextureAccumulator {
   cv::Mat reference_;          // CV_32FC3 or empty
   int frames_ = 0;
 };
-
-// A moment's texture: the colour `window` (an accumulator over a few frames
-// around that moment) gathered, leaning on `prior` (the whole clip's filled
-// atlas, resized to the window's size) with `prior_weight` per texel (in the
-// accumulator's weight units), so texels the window saw little or not at all
-// take the clip's colour. CV_32FC3, BGR 0..1.
-cv::Mat blend_with_prior(const TextureAccumulator& window, const cv::Mat& prior, const cv::Mat& prior_weight);
 
 // Fill texels never seen: mirrored from the left/right twin part's tile where
 // that was seen, then inpainted within each tile; returns the filled colour.
