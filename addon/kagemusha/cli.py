@@ -142,7 +142,8 @@ def _tracker_settings(args):
 
 def _track_options(args):
     return {"smoothing": args.smoothing, "recovery": not args.no_recovery, "lost_iou": args.lost_iou,
-            "settings": _tracker_settings(args), "fit_surface": not args.no_surface_fit}
+            "settings": _tracker_settings(args), "fit_surface": not args.no_surface_fit,
+            "fit_frame_surfaces": not args.no_frame_surfaces}
 
 
 def cmd_track(args):
@@ -561,6 +562,9 @@ def _add_track_arguments(p):
     p.add_argument("--no-surface-fit", action="store_true",
                    help="keep the body mesh as the part solids make it (default: its surface is fitted to the "
                         "masks of 40 well-tracked frames, so the double has the person's outline; docs/body-mesh.md)")
+    p.add_argument("--no-frame-surfaces", action="store_true",
+                   help="one surface for the whole clip (default: every tracked frame also gets its own, within "
+                        "3 cm of it, fitted to that frame's mask: the outline of the moment; docs/body-mesh.md)")
 
 
 def main(argv):

@@ -47,8 +47,7 @@ PartPointTarget part_point_target(const py::dict& d) {
   return t;
 }
 
-SurfaceFitSettings surface_settings(const py::dict& d) {
-  SurfaceFitSettings s;
+SurfaceFitSettings surface_settings(const py::dict& d, SurfaceFitSettings s = {}) {
   for (const auto& [key, value] : d) {
     const std::string k = key.cast<std::string>();
     if (k == "rounds") s.rounds = value.cast<int>();
@@ -61,6 +60,26 @@ SurfaceFitSettings surface_settings(const py::dict& d) {
     else throw py::key_error("unknown surface-fit setting '" + k + "'");
   }
   return s;
+}
+
+// The per-frame surface fit's settings: the clip fit's keys plus temporal_sigma.
+FrameSurfaceSettings frame_surface_settings(const py::dict& d) {
+  FrameSurfaceSettings s;
+  py::dict fit;
+  for (const auto& [key, value] : d) {
+    if (key.cast<std::string>() == "temporal_sigma") s.temporal_sigma = value.cast<double>();
+    else fit[key] = value;
+  }
+  s.fit = surface_settings(fit, s.fit);
+  return s;
+}
+
+py::array_t<float> vectors_array(const std::vector<Eigen::Vector3f>& v) {
+  py::array_t<float> out({static_cast<py::ssize_t>(v.size()), py::ssize_t{3}});
+  auto o = out.mutable_unchecked<2>();
+  for (size_t i = 0; i < v.size(); ++i)
+    for (int k = 0; k < 3; ++k) o(i, k) = v[i][k];
+  return out;
 }
 
 TrackerSettings tracker_settings(const py::dict& d) {
@@ -316,41 +335,52 @@ void bind_track(py::module_& m) {
       py::arg("path"), "A take's body mesh file (body_mesh.kgmesh), as build_body_mesh returns it.");
   m.def(
       "pose_body_mesh",
-      [](const std::filesystem::path& path, const py::object& shape, const py::object& pose) {
+      [](const std::filesystem::path& path, const py::object& shape, const py::object& pose,
+         const std::optional<std::vector<float>>& offsets) {
         const BodyMesh mesh = read_body_mesh(path);
         const BodyShape s = python::shape_arg(shape);
         const BodyPose p = pose_from_json(python_to_json(pose), "pose");
         std::vector<Eigen::Vector3f> positions, normals;
         {
           py::gil_scoped_release release;
-          pose_body_mesh(s, mesh, p, positions, normals);
+          if (offsets) pose_body_mesh(s, mesh, p, *offsets, positions, normals);
+          else pose_body_mesh(s, mesh, p, positions, normals);
         }
-        py::array_t<float> P({static_cast<py::ssize_t>(positions.size()), py::ssize_t{3}});
-        py::array_t<float> N({static_cast<py::ssize_t>(positions.size()), py::ssize_t{3}});
-        auto pp = P.mutable_unchecked<2>(), nn = N.mutable_unchecked<2>();
-        for (size_t v = 0; v < positions.size(); ++v)
-          for (int k = 0; k < 3; ++k) {
-            pp(v, k) = positions[v][k];
-            nn(v, k) = normals[v][k];
-          }
-        return py::make_tuple(P, N);
+        return py::make_tuple(vectors_array(positions), vectors_array(normals));
       },
-      py::arg("path"), py::arg("shape"), py::arg("pose"),
-      "The mesh skinned to a pose (the take's world frame when the pose is a take's): (positions, normals).");
+      py::arg("path"), py::arg("shape"), py::arg("pose"), py::arg("offsets") = py::none(),
+      "The mesh skinned to a pose (the take's world frame when the pose is a take's): (positions, normals); "
+      "offsets: metres along each vertex's normal first (one frame's surface, read_frame_surfaces).");
+  m.def(
+      "read_frame_surfaces",
+      [](const std::filesystem::path& path) {
+        const FrameSurfaceOffsets s = read_frame_surfaces(path);
+        const size_t vertices = s.offsets.empty() ? 0 : s.offsets.front().size();
+        py::array_t<float> out({static_cast<py::ssize_t>(s.offsets.size()), static_cast<py::ssize_t>(vertices)});
+        auto o = out.mutable_unchecked<2>();
+        for (size_t f = 0; f < s.offsets.size(); ++f)
+          for (size_t v = 0; v < vertices; ++v) o(f, v) = s.offsets[f][v];
+        return py::make_tuple(s.first_frame, out);
+      },
+      py::arg("path"),
+      "A take's per-frame surfaces (surface_frames.kgsurf): (first source frame, offsets frames x vertices, "
+      "metres along the body mesh's normals).");
   m.def(
       "render_mesh_mask",
-      [](const std::filesystem::path& path, const py::object& shape, const py::object& pose, const CameraModel& camera) {
+      [](const std::filesystem::path& path, const py::object& shape, const py::object& pose, const CameraModel& camera,
+         const std::optional<std::vector<float>>& offsets) {
         const BodyMesh mesh = read_body_mesh(path);
         const BodyShape s = python::shape_arg(shape);
         const BodyPose p = pose_from_json(python_to_json(pose), "pose");
         cv::Mat mask;
         {
           py::gil_scoped_release release;
-          mask = body_mesh_silhouette(s, mesh, pose_world_to_camera(p, camera), camera_frame_of(camera));
+          mask = body_mesh_silhouette(s, mesh, pose_world_to_camera(p, camera), camera_frame_of(camera),
+                                      offsets ? &*offsets : nullptr);
         }
         return python::mat_to_array(mask);
       },
-      py::arg("path"), py::arg("shape"), py::arg("pose"), py::arg("camera"),
+      py::arg("path"), py::arg("shape"), py::arg("pose"), py::arg("camera"), py::arg("offsets") = py::none(),
       "The body mesh's silhouette (0/255) for a world-frame pose seen by camera (the double's outline).");
   m.def(
       "texture_take",
@@ -433,7 +463,7 @@ void bind_track(py::module_& m) {
       [](const std::filesystem::path& take, const std::string& output, double smoothing, bool recovery,
          double lost_iou, const py::dict& settings, double work_person_size, bool refine_widths, bool use_detections,
          bool use_keypoint_poses, double keypoint_pose_confidence, bool fit_surface, const py::dict& surface,
-         int surface_samples, const py::object& progress) {
+         int surface_samples, bool fit_frame_surfaces, const py::dict& frame_surface, const py::object& progress) {
         TrackingJobOptions o;
         o.take = take;
         o.output_take = output;
@@ -449,6 +479,8 @@ void bind_track(py::module_& m) {
         o.fit_surface = fit_surface;
         o.surface = surface_settings(surface);
         o.surface_samples = surface_samples;
+        o.fit_frame_surfaces = fit_frame_surfaces;
+        o.frame_surface = frame_surface_settings(frame_surface);
         const TrackingJobReport r =
             python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_tracking_job(o, cb); });
         return json_to_python(r.to_json());
@@ -458,6 +490,7 @@ void bind_track(py::module_& m) {
       py::arg("work_person_size") = 320.0, py::arg("refine_widths") = true, py::arg("use_detections") = true,
       py::arg("use_keypoint_poses") = true, py::arg("keypoint_pose_confidence") = TrackingJobOptions{}.keypoint_pose_confidence,
       py::arg("fit_surface") = true, py::arg("surface") = py::dict(),
-      py::arg("surface_samples") = TrackingJobOptions{}.surface_samples, py::arg("progress") = nullptr,
+      py::arg("surface_samples") = TrackingJobOptions{}.surface_samples, py::arg("fit_frame_surfaces") = true,
+      py::arg("frame_surface") = py::dict(), py::arg("progress") = nullptr,
       "Track a take from its confident initial poses; rewrites it (or writes output) and returns the summary.");
 }

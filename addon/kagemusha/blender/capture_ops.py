@@ -23,7 +23,7 @@ def _capture_work(native, settings):
                    "mode": settings.mask_mode}
 
     track = {"smoothing": settings.smoothing, "settings": {"pose_prior_weight": settings.pose_prior},
-             "fit_surface": settings.fit_surface}
+             "fit_surface": settings.fit_surface, "fit_frame_surfaces": settings.fit_surface}
     if not settings.use_keypoints:
         track["settings"]["keypoint_weight"] = 0.0
 

@@ -39,6 +39,8 @@ def build_mesh(context, native, take, manifest, armature):
         group = obj.vertex_groups.new(name=name)
         for index, weight in zip(indices.tolist(), weights.tolist()):
             group.add([index], weight, "REPLACE")
+    if getattr(context.scene.kagemusha, "use_frame_surfaces", True):
+        _use_frame_surfaces(obj, native, take, manifest, positions)
     modifier = obj.modifiers.new("Armature", "ARMATURE")
     modifier.object = armature
     use_frames = getattr(context.scene.kagemusha, "use_frame_textures", True)
@@ -46,6 +48,22 @@ def build_mesh(context, native, take, manifest, armature):
                                              double.frame_textures(take, manifest) if use_frames else None))
     assert set(part_names) <= set(names), "armature bones and mesh parts differ"
     return obj
+
+
+def _use_frame_surfaces(obj, native, take, manifest, positions):
+    """Each frame's own surface as a Mesh Cache ahead of the Armature: at scene frame f the rest
+    mesh takes the shape of source frame f's surface (cache frame f - first; held at the ends),
+    and the armature then poses it."""
+    cache = double.surface_cache(native, take, manifest, positions)
+    if cache is None:
+        return None
+    path, first = cache
+    modifier = obj.modifiers.new("Surface per frame", "MESH_CACHE")
+    modifier.cache_format = "PC2"
+    modifier.filepath = path
+    modifier.frame_start = first
+    modifier.interpolation = "NONE"  # one surface per video frame: nothing between them
+    return modifier
 
 
 def _part_order(native):

@@ -66,7 +66,9 @@ class KAGEMUSHA_PT_capture(_NeedsNative, bpy.types.Panel):
         row.prop(settings, "fit_surface")
         layout.prop(settings, "take_dir")
         layout.operator("kagemusha.capture", icon="RENDER_ANIMATION")
-        layout.prop(settings, "use_frame_textures")
+        row = layout.row(align=True)
+        row.prop(settings, "use_frame_textures")
+        row.prop(settings, "use_frame_surfaces")
         layout.operator("kagemusha.import_take", icon="OUTLINER_OB_ARMATURE")
         layout.operator("kagemusha.add_view_camera", icon="VIEW_CAMERA")
 

@@ -59,7 +59,12 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
         default=True)
     fit_surface: bpy.props.BoolProperty(
         name="Fit Surface", description="Fit the body mesh's surface to the person's masks after tracking, so the "
-        "double has their outline (clothes, hair), not the part solids' (docs/body-mesh.md)",
+        "double has their outline (clothes, hair), not the part solids', and give every frame its own surface "
+        "fitted to its mask (docs/body-mesh.md)",
+        default=True)
+    use_frame_surfaces: bpy.props.BoolProperty(
+        name="Per-Frame Surface", description="Import the take's surface of every frame (the body mesh fitted to "
+        "that frame's mask, within 3 cm) as a Mesh Cache before the Armature; off: one surface for the whole clip",
         default=True)
     use_frame_textures: bpy.props.BoolProperty(
         name="Per-Frame Texture", description="Import the take's texture of every frame (gathered from the frames "

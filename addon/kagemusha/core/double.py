@@ -53,6 +53,94 @@ def frame_textures(take_dir, manifest):
     return {"first_path": paths[0], "first": first, "last": last}
 
 
+def frame_surfaces(native, take_dir, manifest):
+    """The take's per-frame surfaces (body_model.mesh.frame_surfaces: every frame's body mesh fitted to
+    its own mask) as (first source frame, offsets frames x vertices in metres along the mesh's
+    normals), or None when the take has none or its frames no longer follow the video (a mocap
+    clip's frame i is not the video's frame i)."""
+    from . import motion_takes
+
+    record = ((manifest.get("body_model") or {}).get("mesh") or {}).get("frame_surfaces")
+    if not record or not motion_takes.frames_follow_video(manifest):
+        return None
+    path = os.path.join(take_dir, record["file"])
+    if not os.path.isfile(path):
+        raise ValueError(f"{take_dir}: the per-frame surface file {record['file']} is missing from the take; "
+                         "track it again (or import without Per-Frame Surface)")
+    first, offsets = native.read_frame_surfaces(path)
+    return int(first), offsets
+
+
+SURFACE_CACHE = os.path.join("blender_cache", "surface_frames.pc2")
+PC2_HEADER = np.dtype([("magic", "S12"), ("version", "<i4"), ("vertices", "<i4"), ("start", "<f4"),
+                       ("sampling", "<f4"), ("frames", "<i4")])
+
+
+def surface_cache(native, take_dir, manifest, rest_positions):
+    """A point cache (PC2, what Blender's Mesh Cache modifier reads) of the double's rest mesh
+    for every frame with its own surface: frame k holds the rest vertices of source frame
+    first + k. Derived from surface_frames.kgsurf and kept in the take (blender_cache/) so a
+    saved .blend keeps finding it; rebuilt when older than the take's surfaces or mesh.
+    Returns (path, first frame) or None when the take has no per-frame surfaces."""
+    surfaces = frame_surfaces(native, take_dir, manifest)
+    if surfaces is None:
+        return None
+    first, offsets = surfaces
+    if offsets.shape[1] != len(rest_positions):
+        raise ValueError(f"{take_dir}: the per-frame surfaces are of another body mesh ({offsets.shape[1]} vertices, "
+                         f"the mesh has {len(rest_positions)}); track the take again")
+    path = os.path.join(take_dir, SURFACE_CACHE)
+    sources = [mesh_path(take_dir, manifest), os.path.join(take_dir, manifest["body_model"]["mesh"]["frame_surfaces"]["file"])]
+    if _cache_is_fresh(path, sources, len(offsets), len(rest_positions)):
+        return path, first
+    # Skinning is linear in the offsets: a vertex moved d along its bind normal rests at
+    # rest + d * (the normal skinned to the rest pose).
+    mesh_file = mesh_path(take_dir, manifest)
+    moved, _ = native.pose_body_mesh(mesh_file, manifest["body_model"], ZERO_POSE,
+                                     offsets=np.ones(len(rest_positions), np.float32))
+    unmoved, _ = native.pose_body_mesh(mesh_file, manifest["body_model"], ZERO_POSE)
+    direction = ((moved - unmoved) @ rig.REST.T).astype(np.float32)
+    try:
+        write_point_cache(path, rest_positions, direction, offsets, first)
+    except OSError:
+        # A take on a read-only disk: the cache goes to the temporary folder (rebuilt after a reboot).
+        import hashlib
+        import tempfile
+        key = hashlib.sha1(os.path.abspath(take_dir).encode()).hexdigest()[:12]
+        path = os.path.join(tempfile.gettempdir(), "kagemusha_cache", key, "surface_frames.pc2")
+        write_point_cache(path, rest_positions, direction, offsets, first)
+    return path, first
+
+
+def _cache_is_fresh(path, sources, frames, vertices):
+    try:
+        header = np.fromfile(path, PC2_HEADER, count=1)[0]
+        newest = max(os.path.getmtime(p) for p in sources)
+        return (os.path.getmtime(path) >= newest and header["frames"] == frames and header["vertices"] == vertices
+                and os.path.getsize(path) == PC2_HEADER.itemsize + 12 * frames * vertices)
+    except (OSError, IndexError, ValueError):
+        return False
+
+
+def write_point_cache(path, rest_positions, direction, offsets, first):
+    """PC2: 32-byte header, then per frame every vertex's x, y, z (float32), written a few frames at
+    a time to a temporary file that replaces `path` only when complete."""
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    header = np.array([(b"POINTCACHE2", 1, len(rest_positions), float(first), 1.0, len(offsets))], PC2_HEADER)
+    temporary = f"{path}.{os.getpid()}.tmp"
+    try:
+        with open(temporary, "wb") as out:
+            out.write(header.tobytes())
+            for start in range(0, len(offsets), 64):
+                block = offsets[start:start + 64, :, None] * direction[None] + rest_positions[None]
+                out.write(block.astype("<f4").tobytes())
+        os.replace(temporary, path)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.remove(temporary)
+        raise
+
+
 def rest_mesh(native, take_dir, manifest):
     """Vertices and normals at the armature's rest, in the Blender rest frame, plus the mesh arrays."""
     path = mesh_path(take_dir, manifest)

@@ -316,7 +316,9 @@ BodyMesh offset_body_mesh(const BodyMesh& mesh, const std::vector<float>& offset
   return out;
 }
 
-void pose_body_mesh(const BodyShape& shape, const BodyMesh& mesh, const BodyPose& pose,
+namespace {
+
+void skin_body_mesh(const BodyShape& shape, const BodyMesh& mesh, const BodyPose& pose, const float* offsets,
                     std::vector<Eigen::Vector3f>& positions, std::vector<Eigen::Vector3f>& normals) {
   const Kinematics bind = forward_kinematics(shape, mesh.bind_pose);
   const Kinematics posed = forward_kinematics(shape, pose);
@@ -331,17 +333,35 @@ void pose_body_mesh(const BodyShape& shape, const BodyMesh& mesh, const BodyPose
   positions.resize(mesh.positions.size());
   normals.resize(mesh.positions.size());
   for (size_t v = 0; v < mesh.positions.size(); ++v) {
+    const Eigen::Vector3f rest = offsets ? Eigen::Vector3f(mesh.positions[v] + offsets[v] * mesh.normals[v])
+                                         : mesh.positions[v];
     Eigen::Vector3f x = Eigen::Vector3f::Zero(), n = Eigen::Vector3f::Zero();
     for (int k = 0; k < 4; ++k) {
       const int p = mesh.weight_parts[v][k];
       if (p < 0) continue;
       const float w = mesh.weights[v][k];
-      x += w * (rotation[p] * mesh.positions[v] + offset[p]);
+      x += w * (rotation[p] * rest + offset[p]);
       n += w * (rotation[p] * mesh.normals[v]);
     }
     positions[v] = x;
     normals[v] = n.normalized();
   }
+}
+
+}  // namespace
+
+void pose_body_mesh(const BodyShape& shape, const BodyMesh& mesh, const BodyPose& pose,
+                    std::vector<Eigen::Vector3f>& positions, std::vector<Eigen::Vector3f>& normals) {
+  skin_body_mesh(shape, mesh, pose, nullptr, positions, normals);
+}
+
+void pose_body_mesh(const BodyShape& shape, const BodyMesh& mesh, const BodyPose& pose,
+                    const std::vector<float>& offsets, std::vector<Eigen::Vector3f>& positions,
+                    std::vector<Eigen::Vector3f>& normals) {
+  if (offsets.size() != mesh.positions.size())
+    throw InputError("pose_body_mesh: " + std::to_string(offsets.size()) + " offsets for a mesh of " +
+                     std::to_string(mesh.positions.size()) + " vertices");
+  skin_body_mesh(shape, mesh, pose, offsets.data(), positions, normals);
 }
 
 }  // namespace kagemusha

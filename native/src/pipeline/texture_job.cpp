@@ -37,10 +37,24 @@ struct FrameView {
   std::vector<Eigen::Vector3f> positions, normals;
 };
 
+// The take's per-frame surfaces (surface_frames.kgsurf), when it has them:
+// each frame's texture is gathered on the surface that frame has.
+std::optional<FrameSurfaceOffsets> read_take_frame_surfaces(const Take& take, const fs::path& dir, const BodyMesh& mesh) {
+  const nlohmann::json& record = take.body_model->at("mesh");
+  if (!record.contains("frame_surfaces")) return std::nullopt;
+  FrameSurfaceOffsets s = read_frame_surfaces(dir / record.at("frame_surfaces").at("file").get<std::string>());
+  if (!s.offsets.empty() && s.offsets.front().size() != mesh.positions.size())
+    throw FormatError((dir / kFrameSurfacesFile).string(), "",
+                      "the per-frame surfaces are of another body mesh (" + std::to_string(s.offsets.front().size()) +
+                          " vertices, the mesh has " + std::to_string(mesh.positions.size()) + "); track the take again");
+  return s;
+}
+
 class FrameViews {
  public:
   FrameViews(const Take& take, const fs::path& take_dir, const BodyShape& shape, const BodyMesh& mesh)
-      : take_(take), dir_(take_dir), shape_(shape), mesh_(mesh), video_(take.source.path) {}
+      : take_(take), dir_(take_dir), shape_(shape), mesh_(mesh), video_(take.source.path),
+        surfaces_(read_take_frame_surfaces(take, take_dir, mesh)) {}
 
   const FrameView& load(const TakeFrame& f) {
     if (video_.position() != f.index) video_.seek(f.index);
@@ -48,16 +62,28 @@ class FrameViews {
       throw VideoError(take_.source.path + ": the video ends before frame " + std::to_string(f.index));
     view_.mask = f.mask.empty() ? cv::Mat() : read_mask_png(dir_ / f.mask);
     const BodyPose pose = pose_world_to_camera(pose_from_json(*f.pose, "tracked pose"), take_.camera);
-    pose_body_mesh(shape_, mesh_, pose, view_.positions, view_.normals);
+    if (const std::vector<float>* offsets = surface_of(f.index))
+      pose_body_mesh(shape_, mesh_, pose, *offsets, view_.positions, view_.normals);
+    else
+      pose_body_mesh(shape_, mesh_, pose, view_.positions, view_.normals);
     return view_;
   }
+  bool per_frame_surfaces() const { return surfaces_.has_value(); }
 
  private:
+  const std::vector<float>* surface_of(int frame) const {
+    if (!surfaces_) return nullptr;
+    const int k = frame - surfaces_->first_frame;
+    return k >= 0 && k < static_cast<int>(surfaces_->offsets.size()) ? &surfaces_->offsets[static_cast<size_t>(k)]
+                                                                      : nullptr;
+  }
+
   const Take& take_;
   fs::path dir_;
   const BodyShape& shape_;
   const BodyMesh& mesh_;
   VideoSource video_;
+  std::optional<FrameSurfaceOffsets> surfaces_;
   FrameView view_;
 };
 
@@ -119,7 +145,7 @@ int write_frame_textures(const TextureJobOptions& o, const Take& take, const std
 
 nlohmann::json TextureJobReport::to_json() const {
   return {{"frames_used", frames_used}, {"frame_textures", frame_textures}, {"seen_share", seen_share},
-          {"seconds", seconds}};
+          {"per_frame_surfaces", per_frame_surfaces}, {"seconds", seconds}};
 }
 
 void write_texture_exr(const fs::path& path, const cv::Mat& bgr_linear) {
@@ -196,6 +222,7 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
 
   TextureJobReport rep;
   rep.frames_used = atlas.frames();
+  rep.per_frame_surfaces = views.per_frame_surfaces();
   cv::Mat seen;
   cv::compare(confidence, 0.0, seen, cv::CMP_GT);
   cv::bitwise_and(seen, charts, seen);

@@ -280,6 +280,22 @@ class WidthFit {
   bool done_;
 };
 
+// The camera the surface is fitted at: twice the tracker's working scale
+// (the outline's detail), never above the video's own.
+CameraModel surface_fit_camera(const Take& take, double work_scale) {
+  const double scale = std::min(1.0, 2.0 * work_scale);
+  return camera_frame_of(scale < 1.0 ? take.camera.scaled(scale) : take.camera);
+}
+
+cv::Mat mask_for_surface_fit(const fs::path& path, const CameraModel& camera) {
+  cv::Mat mask = read_mask_png(path);
+  if (mask.cols != camera.width || mask.rows != camera.height) {
+    cv::resize(mask, mask, {camera.width, camera.height}, 0, 0, cv::INTER_AREA);
+    cv::threshold(mask, mask, 127, 255, cv::THRESH_BINARY);
+  }
+  return mask;
+}
+
 // The body mesh fitted to the masks of up to `surface_samples` well-tracked
 // frames spread over the clip, at twice the tracker's working scale (the
 // outline's detail); nothing when too few frames agree well enough.
@@ -290,20 +306,59 @@ std::optional<SurfaceFit> fit_surface_to_take(const Take& take, const std::vecto
   for (size_t i = 0; i < results.size(); ++i)
     if (results[i].pose && !results[i].lost && results[i].iou >= 0.55 && !take.frames[i].mask.empty()) good.push_back(i);
   if (good.size() < 4 || o.surface_samples < 1) return std::nullopt;
-  const double scale = std::min(1.0, 2.0 * work_scale);
-  const CameraModel camera = camera_frame_of(scale < 1.0 ? take.camera.scaled(scale) : take.camera);
+  const CameraModel camera = surface_fit_camera(take, work_scale);
   const size_t count = std::min(good.size(), static_cast<size_t>(o.surface_samples));
   std::vector<ShapeSample> samples;
   for (size_t k = 0; k < count; ++k) {
     const size_t i = good[k * good.size() / count];
-    cv::Mat mask = read_mask_png(o.take / take.frames[i].mask);
-    if (mask.cols != camera.width || mask.rows != camera.height) {
-      cv::resize(mask, mask, {camera.width, camera.height}, 0, 0, cv::INTER_AREA);
-      cv::threshold(mask, mask, 127, 255, cv::THRESH_BINARY);
-    }
-    samples.push_back({*results[i].pose, mask});
+    samples.push_back({*results[i].pose, mask_for_surface_fit(o.take / take.frames[i].mask, camera)});
   }
   return fit_surface_to_masks(shape, mesh, samples, camera, o.surface);
+}
+
+// Every frame from the first to the last tracked one gets its own surface
+// (frames lost or without a mask: none, offsets 0), at the clip fit's scale.
+std::optional<FrameSurfaceOffsets> fit_surfaces_per_frame(const Take& take, const std::vector<FrameResult>& results,
+                                                         const BodyShape& shape, const BodyMesh& mesh,
+                                                         double work_scale, const TrackingJobOptions& o,
+                                                         const ProgressCallback& progress, TrackingJobReport& rep) {
+  auto usable = [&](size_t i) { return results[i].pose && !results[i].lost && !take.frames[i].mask.empty(); };
+  size_t first = take.frames.size(), last = 0;
+  for (size_t i = 0; i < take.frames.size(); ++i)
+    if (usable(i)) first = std::min(first, i), last = i;
+  if (first > last) return std::nullopt;
+  const int first_frame = take.frames[first].index;
+  const size_t count = static_cast<size_t>(take.frames[last].index - first_frame + 1);
+  std::vector<int> take_row(count, -1);  // source frame -> take.frames row
+  for (size_t i = first; i <= last; ++i) take_row[static_cast<size_t>(take.frames[i].index - first_frame)] = static_cast<int>(i);
+  const CameraModel camera = surface_fit_camera(take, work_scale);
+  const FrameSurfaces fits = fit_frame_surfaces(
+      shape, mesh, count,
+      [&](size_t k) -> ShapeSample {
+        const int i = take_row[k];
+        if (i < 0 || !usable(static_cast<size_t>(i))) return {};
+        return {*results[static_cast<size_t>(i)].pose, mask_for_surface_fit(o.take / take.frames[static_cast<size_t>(i)].mask, camera)};
+      },
+      camera, o.frame_surface,
+      [&](size_t done) {
+        report_progress(progress, 0.95 + 0.02 * static_cast<double>(done) / count,
+                        "a surface for every frame, " + std::to_string(done) + " of " + std::to_string(count));
+      });
+  rep.frame_surfaces = fits.fitted;
+  rep.frame_surface_iou_before = fits.iou_before;
+  rep.frame_surface_iou_after = fits.iou_after;
+  return FrameSurfaceOffsets{first_frame, fits.offsets};
+}
+
+nlohmann::json frame_surfaces_record(const FrameSurfaceOffsets& s, const TrackingJobReport& rep,
+                                     const TrackingJobOptions& o) {
+  double largest = 0.0;
+  for (const std::vector<float>& frame : s.offsets)
+    for (const float x : frame) largest = std::max(largest, static_cast<double>(std::abs(x)));
+  return {{"file", kFrameSurfacesFile}, {"format", "KGSURF01"}, {"first", s.first_frame},
+          {"last", s.first_frame + static_cast<int>(s.offsets.size()) - 1}, {"fitted_frames", rep.frame_surfaces},
+          {"iou_before", rep.frame_surface_iou_before}, {"iou_after", rep.frame_surface_iou_after},
+          {"max_offset_mm", 1000.0 * largest}, {"temporal_sigma", o.frame_surface.temporal_sigma}};
 }
 
 nlohmann::json surface_fit_record(const SurfaceFit& fit) {
@@ -367,6 +422,10 @@ nlohmann::json tracking_settings(const TrackingJobOptions& o) {
                     {"refine_widths", o.refine_widths},
                     {"fit_surface", o.fit_surface},
                     {"surface_samples", o.surface_samples},
+                    {"fit_frame_surfaces", o.fit_frame_surfaces},
+                    {"frame_surface_smoothness", o.frame_surface.fit.smoothness},
+                    {"frame_surface_bound_m", o.frame_surface.fit.max_outward},
+                    {"frame_surface_temporal_sigma", o.frame_surface.temporal_sigma},
                     {"use_detections", o.use_detections},
                     {"use_keypoint_poses", o.use_keypoint_poses},
                     {"keypoint_pose_confidence", o.keypoint_pose_confidence},
@@ -395,7 +454,11 @@ nlohmann::json TrackingJobReport::to_json() const {
           {"width_iou_after", width_iou_after},
           {"surface_frames", surface_frames},
           {"surface_iou_before", surface_iou_before},
-          {"surface_iou_after", surface_iou_after}};
+          {"surface_iou_after", surface_iou_after},
+          {"frame_surfaces", frame_surfaces},
+          {"frame_surface_iou_before", frame_surface_iou_before},
+          {"frame_surface_iou_after", frame_surface_iou_after},
+          {"seconds_frame_surfaces", seconds_frame_surfaces}};
 }
 
 TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCallback& progress) {
@@ -501,13 +564,25 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
     }
   }
   rep.seconds_mesh = seconds_since(tm);
+  std::optional<FrameSurfaceOffsets> frame_surfaces;
+  if (o.fit_frame_surfaces) {
+    const auto tf = Clock::now();
+    report_progress(progress, 0.95, "a surface for every frame");
+    frame_surfaces = fit_surfaces_per_frame(take, results, widths.shape(), mesh, scale, o, progress, rep);
+    if (frame_surfaces) body["mesh"]["frame_surfaces"] = frame_surfaces_record(*frame_surfaces, rep, o);
+    rep.seconds_frame_surfaces = seconds_since(tf);
+  }
   take.body_model = body;
   rep.seconds = seconds_since(t0);
   rep.frames_per_second = rep.seconds > 0 ? rep.frames / rep.seconds : 0.0;
   record_stage(take, "tracking", tracking_settings(o), rep.seconds, rep.to_json());
   report_progress(progress, 0.97, "writing the take");
   write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take,
-                     [&](const fs::path& staging) { write_body_mesh(staging / kBodyMeshFile, mesh); });
+                     [&](const fs::path& staging) {
+                       write_body_mesh(staging / kBodyMeshFile, mesh);
+                       fs::remove(staging / kFrameSurfacesFile);  // an earlier run's, of another mesh
+                       if (frame_surfaces) write_frame_surfaces(staging / kFrameSurfacesFile, *frame_surfaces);
+                     });
   report_progress(progress, 1.0, "tracking done");
   return rep;
 }

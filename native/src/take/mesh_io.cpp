@@ -1,5 +1,7 @@
 #include "kagemusha/take/mesh_io.h"
 
+#include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <fstream>
 #include <sstream>
@@ -25,23 +27,38 @@ class Writer {
 
 class Reader {
  public:
-  Reader(std::string bytes, std::string origin) : bytes_(std::move(bytes)), origin_(std::move(origin)) {}
+  Reader(std::string bytes, std::string origin, std::string what = "body mesh")
+      : bytes_(std::move(bytes)), origin_(std::move(origin)), what_(std::move(what)) {}
   template <typename T>
   T get() {
     if (pos_ + sizeof(T) > bytes_.size())
-      throw FormatError(origin_, "", "truncated body mesh file (ends at byte " + std::to_string(bytes_.size()) + ")");
+      throw FormatError(origin_, "", "truncated " + what_ + " file (ends at byte " + std::to_string(bytes_.size()) + ")");
     T v;
     std::memcpy(&v, bytes_.data() + pos_, sizeof(T));
     pos_ += sizeof(T);
     return v;
   }
   bool at_end() const { return pos_ == bytes_.size(); }
+  size_t left() const { return bytes_.size() - pos_; }
+  const char* here() const { return bytes_.data() + pos_; }
+  void skip(size_t n) { pos_ += n; }
 
  private:
   std::string bytes_;
   std::string origin_;
+  std::string what_;
   size_t pos_ = 0;
 };
+
+constexpr char kSurfacesMagic[8] = {'K', 'G', 'S', 'U', 'R', 'F', '0', '1'};
+
+std::string read_whole_file(const std::filesystem::path& path, const std::string& what) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw FileError(what + " '" + path.string() + "' cannot be read");
+  std::stringstream buffer;
+  buffer << in.rdbuf();
+  return buffer.str();
+}
 
 }  // namespace
 
@@ -68,11 +85,7 @@ void write_body_mesh(const std::filesystem::path& path, const BodyMesh& mesh) {
 }
 
 BodyMesh read_body_mesh(const std::filesystem::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw FileError("body mesh '" + path.string() + "' cannot be read");
-  std::stringstream buffer;
-  buffer << in.rdbuf();
-  Reader r(buffer.str(), path.string());
+  Reader r(read_whole_file(path, "body mesh"), path.string());
   for (char c : kMagic)
     if (r.get<char>() != c) throw FormatError(path.string(), "", "not a kagemusha body mesh (no KGMMESH1 header)");
   BodyMesh mesh;
@@ -110,6 +123,55 @@ BodyMesh read_body_mesh(const std::filesystem::path& path) {
   }
   if (!r.at_end()) throw FormatError(path.string(), "", "trailing bytes after the body mesh");
   return mesh;
+}
+
+void write_frame_surfaces(const std::filesystem::path& path, const FrameSurfaceOffsets& surfaces) {
+  const size_t vertices = surfaces.offsets.empty() ? 0 : surfaces.offsets.front().size();
+  float largest = 0.0f;
+  for (const std::vector<float>& frame : surfaces.offsets) {
+    if (frame.size() != vertices) throw InputError("frame surfaces: every frame needs one offset per vertex");
+    for (const float x : frame) {
+      if (!std::isfinite(x)) throw InputError("frame surfaces: an offset is not a number");
+      largest = std::max(largest, std::abs(x));
+    }
+  }
+  const float step = std::max(largest / 127.0f, 1e-6f);
+  Writer w;
+  w.raw(kSurfacesMagic, sizeof(kSurfacesMagic));
+  w.put<uint32_t>(static_cast<uint32_t>(vertices));
+  w.put<int32_t>(surfaces.first_frame);
+  w.put<uint32_t>(static_cast<uint32_t>(surfaces.offsets.size()));
+  w.put<float>(step);
+  std::vector<int8_t> row(vertices);
+  for (const std::vector<float>& frame : surfaces.offsets) {
+    for (size_t v = 0; v < vertices; ++v)
+      row[v] = static_cast<int8_t>(std::clamp(std::lround(frame[v] / step), -127L, 127L));
+    w.raw(reinterpret_cast<const char*>(row.data()), row.size());
+  }
+  write_file_atomic(path, w.str());
+}
+
+FrameSurfaceOffsets read_frame_surfaces(const std::filesystem::path& path) {
+  Reader r(read_whole_file(path, "frame surfaces"), path.string(), "frame surfaces");
+  for (char c : kSurfacesMagic)
+    if (r.get<char>() != c) throw FormatError(path.string(), "", "not kagemusha frame surfaces (no KGSURF01 header)");
+  FrameSurfaceOffsets out;
+  const uint32_t vertices = r.get<uint32_t>();
+  out.first_frame = r.get<int32_t>();
+  const uint32_t frames = r.get<uint32_t>();
+  const float step = r.get<float>();
+  if (!(step > 0) || !std::isfinite(step)) throw FormatError(path.string(), "", "frame surfaces: bad step");
+  if (r.left() != static_cast<size_t>(vertices) * frames)
+    throw FormatError(path.string(), "", "frame surfaces: " + std::to_string(r.left()) + " bytes of offsets for " +
+                                         std::to_string(frames) + " frames of " + std::to_string(vertices) +
+                                         " vertices (truncated or foreign file)");
+  out.offsets.assign(frames, std::vector<float>(vertices));
+  for (std::vector<float>& frame : out.offsets) {
+    const auto* values = reinterpret_cast<const int8_t*>(r.here());
+    for (uint32_t v = 0; v < vertices; ++v) frame[v] = values[v] * step;
+    r.skip(vertices);
+  }
+  return out;
 }
 
 }  // namespace kagemusha

@@ -1,7 +1,10 @@
 #include "kagemusha/track/surface_fit.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
+#include <mutex>
+#include <thread>
 #include <utility>
 
 #include <Eigen/SparseCholesky>
@@ -121,9 +124,10 @@ void check_samples(const std::vector<ShapeSample>& samples, const CameraModel& c
 }  // namespace
 
 cv::Mat body_mesh_silhouette(const BodyShape& shape, const BodyMesh& mesh, const BodyPose& pose,
-                             const CameraModel& camera) {
+                             const CameraModel& camera, const std::vector<float>* offsets) {
   std::vector<Eigen::Vector3f> positions, normals;
-  pose_body_mesh(shape, mesh, pose, positions, normals);
+  if (offsets) pose_body_mesh(shape, mesh, pose, *offsets, positions, normals);
+  else pose_body_mesh(shape, mesh, pose, positions, normals);
   return render_mesh_depth(positions, mesh.triangles, camera, {camera.width, camera.height}).mask();
 }
 
@@ -181,6 +185,94 @@ SurfaceFit fit_surface_to_masks(const BodyShape& shape, const BodyMesh& mesh, co
     offsets = solver.solve(weight.cwiseProduct(target)).cwiseMax(-s.max_inward).cwiseMin(s.max_outward);
   }
   return best;
+}
+
+FrameSurfaces fit_frame_surfaces(const BodyShape& shape, const BodyMesh& mesh, size_t frames,
+                                 const std::function<ShapeSample(size_t)>& sample_of, const CameraModel& camera,
+                                 const FrameSurfaceSettings& s, const std::function<void(size_t done)>& on_frame) {
+  FrameSurfaces out;
+  out.offsets.assign(frames, std::vector<float>(mesh.positions.size(), 0.0f));
+  std::vector<double> before(frames, -1.0), after(frames, -1.0);
+  // Frames are independent: one worker per core, the calling thread among
+  // them (it alone reports progress: the callback may not be thread-safe).
+  std::atomic<size_t> next{0};
+  auto work = [&](bool reports) {
+    for (size_t i = next++; i < frames; i = next++) {
+      const ShapeSample sample = sample_of(i);
+      if (!sample.mask.empty()) {
+        const SurfaceFit fit = fit_surface_to_masks(shape, mesh, {sample}, camera, s.fit);
+        out.offsets[i] = fit.offsets;
+        before[i] = fit.iou_before;
+        after[i] = fit.iou_after;
+      }
+      if (reports && on_frame) on_frame(std::min<size_t>(next, frames));
+    }
+  };
+  const unsigned helpers = std::max(1u, std::thread::hardware_concurrency()) - 1;
+  std::vector<std::thread> threads;
+  std::exception_ptr failure;
+  std::mutex failure_lock;
+  for (unsigned k = 0; k < helpers && k + 1 < frames; ++k)
+    threads.emplace_back([&] {
+      try {
+        work(false);
+      } catch (...) {
+        std::lock_guard<std::mutex> hold(failure_lock);
+        failure = std::current_exception();
+        next = frames;
+      }
+    });
+  try {
+    work(true);
+  } catch (...) {
+    std::lock_guard<std::mutex> hold(failure_lock);
+    failure = std::current_exception();
+    next = frames;
+  }
+  for (std::thread& t : threads) t.join();
+  if (failure) std::rethrow_exception(failure);
+
+  std::vector<bool> fitted(frames);
+  for (size_t i = 0; i < frames; ++i) {
+    fitted[i] = before[i] >= 0.0;
+    if (!fitted[i]) continue;
+    out.iou_before += before[i];
+    out.iou_after += after[i];
+    ++out.fitted;
+  }
+  if (out.fitted > 0) {
+    out.iou_before /= out.fitted;
+    out.iou_after /= out.fitted;
+  }
+  smooth_offsets_over_time(out.offsets, fitted, s.temporal_sigma);
+  return out;
+}
+
+void smooth_offsets_over_time(std::vector<std::vector<float>>& offsets, const std::vector<bool>& fitted, double sigma) {
+  if (!(sigma > 0) || offsets.size() < 2) return;
+  if (fitted.size() != offsets.size()) throw InputError("smooth_offsets_over_time: one flag per frame");
+  const int radius = static_cast<int>(std::ceil(2.5 * sigma));
+  std::vector<double> kernel(static_cast<size_t>(radius) + 1);
+  for (int k = 0; k <= radius; ++k) kernel[static_cast<size_t>(k)] = std::exp(-0.5 * k * k / (sigma * sigma));
+  const std::vector<std::vector<float>> raw = offsets;
+  const int n = static_cast<int>(raw.size());
+  for (int i = 0; i < n; ++i) {
+    if (!fitted[static_cast<size_t>(i)]) continue;
+    std::vector<double> sum(raw[static_cast<size_t>(i)].size(), 0.0);
+    double total = 0.0;
+    // A frame without a fit ends the neighbourhood: the surface does not
+    // reach across a lost stretch of the track.
+    for (const int direction : {-1, 1})
+      for (int k = direction < 0 ? 0 : 1; k <= radius; ++k) {
+        const int j = i + direction * k;
+        if (j < 0 || j >= n || !fitted[static_cast<size_t>(j)]) break;
+        const double w = kernel[static_cast<size_t>(k)];
+        const std::vector<float>& o = raw[static_cast<size_t>(j)];
+        for (size_t v = 0; v < o.size(); ++v) sum[v] += w * o[v];
+        total += w;
+      }
+    for (size_t v = 0; v < sum.size(); ++v) offsets[static_cast<size_t>(i)][v] = static_cast<float>(sum[v] / total);
+  }
 }
 
 }  // namespace kagemusha

@@ -64,4 +64,11 @@ BodyMesh offset_body_mesh(const BodyMesh& mesh, const std::vector<float>& offset
 void pose_body_mesh(const BodyShape& shape, const BodyMesh& mesh, const BodyPose& pose,
                     std::vector<Eigen::Vector3f>& positions, std::vector<Eigen::Vector3f>& normals);
 
+// The same with every vertex first moved `offsets[v]` metres along its bind-
+// pose normal (a frame's own surface, track/surface_fit); the normals stay
+// the mesh's (the offsets are a few centimetres of smooth change).
+void pose_body_mesh(const BodyShape& shape, const BodyMesh& mesh, const BodyPose& pose,
+                    const std::vector<float>& offsets, std::vector<Eigen::Vector3f>& positions,
+                    std::vector<Eigen::Vector3f>& normals);
+
 }  // namespace kagemusha

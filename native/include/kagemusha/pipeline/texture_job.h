@@ -36,6 +36,7 @@ struct TextureJobReport {
   int frames_used = 0;
   int frame_textures = 0;             // per-frame atlases written
   double seen_share = 0.0;            // chart texels seen in at least one frame
+  bool per_frame_surfaces = false;    // gathered on each frame's own surface (surface_frames.kgsurf)
   double seconds = 0.0;
   nlohmann::json to_json() const;
 };

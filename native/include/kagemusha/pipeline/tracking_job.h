@@ -47,6 +47,11 @@ struct TrackingJobOptions {
   bool fit_surface = true;
   SurfaceFitSettings surface;
   int surface_samples = 40;            // frames the surface is fitted to, spread over the clip
+  // Then every tracked frame gets its own surface on top of that one, fitted
+  // to its own mask (track/surface_fit, FrameSurfaceSettings), stored as
+  // surface_frames.kgsurf: the double's outline of each moment.
+  bool fit_frame_surfaces = true;
+  FrameSurfaceSettings frame_surface;
 };
 
 struct TrackingJobReport {
@@ -66,6 +71,9 @@ struct TrackingJobReport {
   double width_iou_before = 0.0, width_iou_after = 0.0;  // silhouette agreement the width fit gained
   int surface_frames = 0;              // frames the surface was fitted to (0: not fitted)
   double surface_iou_before = 0.0, surface_iou_after = 0.0;  // the mesh's silhouettes against their masks
+  int frame_surfaces = 0;              // frames with a surface of their own
+  double frame_surface_iou_before = 0.0, frame_surface_iou_after = 0.0;  // their mean silhouette agreement
+  double seconds_frame_surfaces = 0.0;
   nlohmann::json to_json() const;
 };
 

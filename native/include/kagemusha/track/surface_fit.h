@@ -14,6 +14,7 @@
 //    Laplacian) carries them to the vertices never on an outline;
 //  - a few rounds, as moving the surface changes its outline.
 // Offsets are bounded, so a wrong mask cannot grow the body without limit.
+#include <functional>
 #include <vector>
 
 #include "kagemusha/acquire/camera.h"
@@ -47,8 +48,49 @@ struct SurfaceFit {
 SurfaceFit fit_surface_to_masks(const BodyShape& shape, const BodyMesh& mesh, const std::vector<ShapeSample>& samples,
                                 const CameraModel& camera, const SurfaceFitSettings& settings = {});
 
+// Per-frame surfaces. One surface for the whole clip cannot follow what
+// changes from moment to moment: a sleeve that swings out, the trouser leg
+// pressed against the shin in one step and loose in the next, a limb a few
+// pixels off where the pose is. Each frame's own surface is the clip's fitted
+// mesh fitted again to that frame's mask alone, within a few centimetres
+// (a single mask says little, so the bounds are tight and every measurement
+// counts), then smoothed over time so the surface does not flicker.
+struct FrameSurfaceSettings {
+  SurfaceFitSettings fit = per_frame_fit();
+  double temporal_sigma = 1.0;  // Gaussian over neighbouring frames, in frames (0: none)
+
+  static SurfaceFitSettings per_frame_fit() {
+    SurfaceFitSettings s;
+    s.smoothness = 0.5;
+    s.max_inward = 0.03;
+    s.max_outward = 0.03;
+    s.min_observations = 1;  // one frame: one measurement per rim vertex
+    return s;
+  }
+};
+
+// Frame i's sample comes from `sample_of(i)` (called from several threads,
+// once per frame, so masks need not all be held at once); one with an empty
+// mask has no surface of its own (offsets 0, left out of the temporal
+// smoothing). Returns per frame the offsets (metres along `mesh`'s normals,
+// on top of it) and the IoU the fits gained.
+struct FrameSurfaces {
+  std::vector<std::vector<float>> offsets;
+  double iou_before = 0.0, iou_after = 0.0;  // mean over fitted frames, before the temporal smoothing
+  int fitted = 0;
+};
+FrameSurfaces fit_frame_surfaces(const BodyShape& shape, const BodyMesh& mesh, size_t frames,
+                                 const std::function<ShapeSample(size_t)>& sample_of, const CameraModel& camera,
+                                 const FrameSurfaceSettings& settings = {},
+                                 const std::function<void(size_t done)>& on_frame = nullptr);
+
+// Offsets of consecutive frames smoothed over time (Gaussian, sigma in
+// frames); frames flagged false in `fitted` neither count nor change.
+void smooth_offsets_over_time(std::vector<std::vector<float>>& offsets, const std::vector<bool>& fitted, double sigma);
+
 // The posed mesh's silhouette (CV_8U 0/255) at the camera's size.
+// `offsets`, when given: one frame's surface (one per vertex, as FrameSurfaces).
 cv::Mat body_mesh_silhouette(const BodyShape& shape, const BodyMesh& mesh, const BodyPose& pose,
-                             const CameraModel& camera);
+                             const CameraModel& camera, const std::vector<float>* offsets = nullptr);
 
 }  // namespace kagemusha
