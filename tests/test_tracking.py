@@ -367,6 +367,54 @@ def test_the_doubles_surface_takes_the_persons_outline(native, captured, clip, t
     assert 0.002 < moved.mean() < 0.05 and moved.max() <= 0.1 + 1e-4, (moved.mean(), moved.max())
 
 
+def test_every_frame_has_its_own_surface(native, captured, clip, tmp_path):
+    """Capture gives every tracked frame its own surface (the clip's, fitted again to that frame's mask
+    within 3 cm): it outlines the person better than the clip's one surface on every tenth frame, and
+    the point cache Blender plays is that surface, frame for frame."""
+    take, _ = captured
+    manifest = native.read_take(take)
+    record = manifest["body_model"]["mesh"]["frame_surfaces"]
+    tracked = [f for f in manifest["frames"] if f.get("pose") and f["pose"]["source"] == "flow"]
+    assert record["fitted_frames"] >= len(tracked) - 2 and record["iou_after"] > record["iou_before"] + 0.03, record
+    assert 0 < record["max_offset_mm"] <= 30.0 + 0.3
+    first, offsets = native.read_frame_surfaces(os.path.join(take, record["file"]))
+    assert first == record["first"] and len(offsets) == record["last"] - first + 1
+    camera = {c.name: c for c in native.read_calibration(os.path.join(clip, "calibration.json"))}["cam1"]
+    mesh, shape = os.path.join(take, "body_mesh.kgmesh"), manifest["body_model"]
+    clip_iou, own_iou = [], []
+    for f in tracked[::10]:
+        person = native.read_mask(os.path.join(take, f["mask"])) > 0
+        for scores, moved in ((clip_iou, None), (own_iou, offsets[f["index"] - first])):
+            model = native.render_mesh_mask(mesh, shape, f["pose"], camera, offsets=moved) > 0
+            scores.append((model & person).sum() / max((model | person).sum(), 1))
+    assert np.mean(own_iou) > np.mean(clip_iou) + 0.03, (clip_iou, own_iou)
+    assert min(np.array(own_iou) - np.array(clip_iou)) > -0.01
+
+    # Blender's point cache: cache frame k is source frame first + k's rest mesh with its own surface.
+    copy = str(tmp_path / "take")
+    shutil.copytree(take, copy, ignore=shutil.ignore_patterns("blender_cache", "texture_frames"))
+    rest, _, _ = double.rest_mesh(native, copy, manifest)
+    path, cache_first = double.surface_cache(native, copy, manifest, rest)
+    assert cache_first == first and path.startswith(copy)
+    frames = np.memmap(path, "<f4", "r", offset=32).reshape(len(offsets), len(rest), 3)
+    k = len(offsets) // 2
+    moved, _ = native.pose_body_mesh(mesh, shape, double.ZERO_POSE, offsets=offsets[k])
+    from kagemusha.core import rig
+    assert np.abs(frames[k] - moved @ rig.REST.T).max() < 1e-5
+    stamp = os.path.getmtime(path)
+    assert double.surface_cache(native, copy, manifest, rest)[0] == path and os.path.getmtime(path) == stamp
+    # A damaged surface file is a clear error, not a wrong double.
+    surfaces = os.path.join(copy, record["file"])
+    with open(surfaces, "r+b") as f:
+        f.truncate(os.path.getsize(surfaces) - 7)
+    with pytest.raises(native.Error, match="truncated or foreign"):
+        double.surface_cache(native, copy, manifest, rest)
+    # Off: no file, no record (and a re-track removes an earlier run's file).
+    native.track_take(copy, fit_frame_surfaces=False)
+    assert "frame_surfaces" not in native.read_take(copy)["body_model"]["mesh"]
+    assert not os.path.exists(surfaces)
+
+
 def test_render_from_a_new_viewpoint_and_the_source_plate(native, captured, tmp_path):
     import cv2
 

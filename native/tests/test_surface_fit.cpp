@@ -1,13 +1,16 @@
 // The person's surface fitted to silhouettes: a model mesh built from the
 // standard part solids takes on a fuller person's outline from masks of some
 // views, and the gain carries to views it never saw.
+#include <algorithm>
 #include <cmath>
+#include <filesystem>
 #include <vector>
 
 #include <gtest/gtest.h>
 
 #include "kagemusha/model/body_mesh.h"
 #include "kagemusha/model/rasterizer.h"
+#include "kagemusha/take/mesh_io.h"
 #include "kagemusha/track/surface_fit.h"
 #include "kagemusha/util/errors.h"
 
@@ -108,6 +111,91 @@ TEST(SurfaceFit, RefusesMasksOfAnotherSizeAndOffsetsOfAnotherCount) {
   EXPECT_THROW(fit_surface_to_masks(model, mesh, wrong, camera), InputError);
   EXPECT_THROW(fit_surface_to_masks(model, mesh, {}, camera), InputError);
   EXPECT_THROW(offset_body_mesh(mesh, std::vector<float>(3, 0.0f)), InputError);
+}
+
+// A person whose clothes change over the clip (a jacket put on halfway):
+// one surface for the clip cannot be both; each frame's own surface follows
+// its mask, within its bound, and a frame without a mask keeps the clip's.
+TEST(FrameSurfaces, EachFrameTakesItsOwnOutline) {
+  const CameraModel camera = test_camera();
+  const BodyShape model = BodyShape::standard_adult(1.75), jacket = fuller(model);
+  const BodyMesh model_mesh = build_body_mesh(model), jacket_mesh = build_body_mesh(jacket);
+  std::vector<ShapeSample> frames;
+  for (int k = 0; k < 7; ++k) {
+    const BodyPose pose = turned(k * kPi / 7.0);
+    const bool wears_jacket = k >= 4;
+    frames.push_back({pose, body_mesh_silhouette(wears_jacket ? jacket : model, wears_jacket ? jacket_mesh : model_mesh,
+                                                 pose, camera)});
+  }
+  frames[2].mask = cv::Mat();  // a lost frame
+  size_t reported = 0;
+  FrameSurfaceSettings settings;
+  settings.temporal_sigma = settings.temporal_sigma_frames(60.0);
+  EXPECT_EQ(settings.temporal_sigma, 2.0);
+  const FrameSurfaces fits = fit_frame_surfaces(
+      model, model_mesh, frames.size(), [&](size_t i) { return frames[i]; }, camera, settings,
+      [&](size_t done) { reported = std::max(reported, done); });
+  ASSERT_EQ(fits.offsets.size(), frames.size());
+  EXPECT_EQ(fits.fitted, 6);
+  EXPECT_EQ(reported, frames.size());
+  for (const float x : fits.offsets[2]) ASSERT_EQ(x, 0.0f) << "a frame without a mask has no surface of its own";
+  const double bound = FrameSurfaceSettings{}.fit.max_outward;
+  for (size_t i = 4; i < frames.size(); ++i) {
+    const double clip = mask_iou(body_mesh_silhouette(model, model_mesh, frames[i].pose, camera), frames[i].mask);
+    const double own = mask_iou(body_mesh_silhouette(model, model_mesh, frames[i].pose, camera, &fits.offsets[i]),
+                                frames[i].mask);
+    EXPECT_GT(own, clip + 0.03) << "frame " << i << ": " << clip << " -> " << own;
+    for (const float x : fits.offsets[i]) ASSERT_LE(std::abs(x), bound + 1e-6);
+  }
+  // Without the jacket the surface stays about where it was.
+  double largest = 0.0;
+  for (const float x : fits.offsets[0]) largest = std::max(largest, static_cast<double>(std::abs(x)));
+  EXPECT_LT(largest, 0.012);
+  EXPECT_GT(fits.iou_after, fits.iou_before);
+}
+
+TEST(FrameSurfaces, SmoothingOverTimeStopsAtFramesWithoutAFit) {
+  std::vector<std::vector<float>> offsets{{0.0f}, {0.01f}, {0.0f}, {0.02f}, {0.02f}};
+  const std::vector<bool> fitted{true, true, false, true, true};
+  smooth_offsets_over_time(offsets, fitted, 1.0);
+  EXPECT_GT(offsets[0][0], 0.0f);
+  EXPECT_LT(offsets[1][0], 0.01f);
+  EXPECT_EQ(offsets[2][0], 0.0f);
+  EXPECT_FLOAT_EQ(offsets[3][0], 0.02f) << "frame 1's offset must not reach across the unfitted frame 2";
+  EXPECT_FLOAT_EQ(offsets[4][0], 0.02f);
+}
+
+TEST(FrameSurfaces, PosingWithOffsetsIsPosingTheOffsetMesh) {
+  const BodyShape model = BodyShape::standard_adult(1.75);
+  const BodyMesh mesh = build_body_mesh(model);
+  std::vector<float> offsets(mesh.positions.size());
+  for (size_t v = 0; v < offsets.size(); ++v) offsets[v] = 0.02f * std::sin(0.01f * static_cast<float>(v));
+  std::vector<Eigen::Vector3f> a, b, na, nb;
+  pose_body_mesh(model, mesh, turned(0.7), offsets, a, na);
+  pose_body_mesh(model, offset_body_mesh(mesh, offsets), turned(0.7), b, nb);
+  double worst = 0.0;
+  for (size_t v = 0; v < a.size(); ++v) worst = std::max(worst, static_cast<double>((a[v] - b[v]).norm()));
+  EXPECT_LT(worst, 1e-5);
+  EXPECT_THROW(pose_body_mesh(model, mesh, turned(0.7), std::vector<float>(5), a, na), InputError);
+}
+
+TEST(FrameSurfaces, FileKeepsOffsetsToHalfAStepAndRefusesTruncation) {
+  const std::filesystem::path path = std::filesystem::temp_directory_path() / "kagemusha_test_surfaces.kgsurf";
+  FrameSurfaceOffsets s;
+  s.first_frame = 12;
+  s.offsets = {{0.03f, -0.01f, 0.0f}, {-0.03f, 0.004f, 0.0123f}};
+  write_frame_surfaces(path, s);
+  const FrameSurfaceOffsets back = read_frame_surfaces(path);
+  EXPECT_EQ(back.first_frame, 12);
+  ASSERT_EQ(back.offsets.size(), 2u);
+  for (size_t f = 0; f < 2; ++f)
+    for (size_t v = 0; v < 3; ++v) EXPECT_NEAR(back.offsets[f][v], s.offsets[f][v], 0.5 * 0.03 / 127 + 1e-7);
+  std::filesystem::resize_file(path, std::filesystem::file_size(path) - 1);
+  EXPECT_THROW(read_frame_surfaces(path), FormatError);
+  std::filesystem::remove(path);
+  EXPECT_THROW(read_frame_surfaces(path), FileError);
+  s.offsets[1].pop_back();
+  EXPECT_THROW(write_frame_surfaces(path, s), InputError);
 }
 
 }  // namespace

@@ -5,10 +5,11 @@
 Enables the add-on from the source checkout, runs Kagemusha > Import Take as
 Double, and checks: an armature of the 14 parts with one key per tracked frame,
 the body mesh with every vertex and triangle of the take's mesh file, a UV map,
-a vertex group per part, an Armature modifier; at FRAME the skinned mesh in
-Blender lies where the native skinning of that frame's pose puts it (exactly
-where one part holds a vertex, within 2 cm at the 95th percentile where parts
-blend); the material shows the per-frame textures as an image sequence (rendered at FRAME: that
+a vertex group per part, an Armature modifier after a Mesh Cache of the
+per-frame surfaces; at FRAME the skinned mesh in Blender lies where the native
+skinning of that frame's pose and surface puts it (exactly where one part holds
+a vertex, within 2 cm at the 95th percentile where parts blend; the next
+frame's surface does not fit as well); the material shows the per-frame textures as an image sequence (rendered at FRAME: that
 frame's file); the import undoes in one step. Prints "IMPORT OK" and the import time.
 """
 import os
@@ -43,6 +44,10 @@ assert len(obj.data.polygons) == len(native_mesh["triangles"])
 assert obj.data.uv_layers.get("atlas") is not None
 assert {g.name for g in obj.vertex_groups} == {b.name for b in arm.data.bones}
 assert obj.modifiers["Armature"].object == arm
+surfaces = manifest["body_model"]["mesh"].get("frame_surfaces")
+assert surfaces, "the take has no per-frame surfaces"
+assert [m.type for m in obj.modifiers] == ["MESH_CACHE", "ARMATURE"], [m.type for m in obj.modifiers]
+first, offsets = kn.read_frame_surfaces(os.path.join(take, surfaces["file"]))
 posed = [f for f in manifest["frames"] if f.get("pose")]
 curve = arm.animation_data.action.fcurves.find('pose.bones["left_forearm"].rotation_quaternion', index=0)
 assert len(curve.keyframe_points) == len(posed), (len(curve.keyframe_points), len(posed))
@@ -56,13 +61,21 @@ evaluated.data.vertices.foreach_get("co", coords)
 world = np.array(obj.matrix_world)
 blender = coords.reshape(-1, 3) @ world[:3, :3].T + world[:3, 3]
 pose = next(f["pose"] for f in manifest["frames"] if f["index"] == frame)
-native_positions, _ = kn.pose_body_mesh(mesh_file, manifest["body_model"], pose)
-expected = native_positions @ rig.blender_from_take_world(manifest).T
-error = np.linalg.norm(blender - expected, axis=1)
+
+
+def skinning_error(surface_frame):
+    native_positions, _ = kn.pose_body_mesh(mesh_file, manifest["body_model"], pose,
+                                            offsets=offsets[surface_frame - first])
+    return np.linalg.norm(blender - native_positions @ rig.blender_from_take_world(manifest).T, axis=1)
+
+
+error, next_error = skinning_error(frame), skinning_error(frame + 1)
 single = native_mesh["weights"][:, 0] > 0.999
-print("import %.2f s; skinning error: one part %.2f mm max, all %.1f mm p95, %.1f mm max"
-      % (seconds, error[single].max() * 1000, np.percentile(error, 95) * 1000, error.max() * 1000))
+print("import %.2f s; skinning error: one part %.2f mm max (%.2f mm with the next frame's surface), all %.1f mm "
+      "p95, %.1f mm max" % (seconds, error[single].max() * 1000, next_error[single].max() * 1000,
+                            np.percentile(error, 95) * 1000, error.max() * 1000))
 assert error[single].max() < 0.002, error[single].max()
+assert next_error[single].max() > error[single].max() + 0.001, (next_error[single].max(), error[single].max())
 assert np.percentile(error, 95) < 0.02, np.percentile(error, 95)
 
 # The take's per-frame textures are an image sequence whose file number is the scene frame: at FRAME

@@ -332,6 +332,8 @@ std::optional<FrameSurfaceOffsets> fit_surfaces_per_frame(const Take& take, cons
   std::vector<int> take_row(count, -1);  // source frame -> take.frames row
   for (size_t i = first; i <= last; ++i) take_row[static_cast<size_t>(take.frames[i].index - first_frame)] = static_cast<int>(i);
   const CameraModel camera = surface_fit_camera(take, work_scale);
+  FrameSurfaceSettings settings = o.frame_surface;
+  settings.temporal_sigma = settings.temporal_sigma_frames(take.fps);
   const FrameSurfaces fits = fit_frame_surfaces(
       shape, mesh, count,
       [&](size_t k) -> ShapeSample {
@@ -339,7 +341,7 @@ std::optional<FrameSurfaceOffsets> fit_surfaces_per_frame(const Take& take, cons
         if (i < 0 || !usable(static_cast<size_t>(i))) return {};
         return {*results[static_cast<size_t>(i)].pose, mask_for_surface_fit(o.take / take.frames[static_cast<size_t>(i)].mask, camera)};
       },
-      camera, o.frame_surface,
+      camera, settings,
       [&](size_t done) {
         report_progress(progress, 0.95 + 0.02 * static_cast<double>(done) / count,
                         "a surface for every frame, " + std::to_string(done) + " of " + std::to_string(count));
@@ -351,14 +353,14 @@ std::optional<FrameSurfaceOffsets> fit_surfaces_per_frame(const Take& take, cons
 }
 
 nlohmann::json frame_surfaces_record(const FrameSurfaceOffsets& s, const TrackingJobReport& rep,
-                                     const TrackingJobOptions& o) {
+                                     const TrackingJobOptions& o, double take_fps) {
   double largest = 0.0;
   for (const std::vector<float>& frame : s.offsets)
     for (const float x : frame) largest = std::max(largest, static_cast<double>(std::abs(x)));
   return {{"file", kFrameSurfacesFile}, {"format", "KGSURF01"}, {"first", s.first_frame},
           {"last", s.first_frame + static_cast<int>(s.offsets.size()) - 1}, {"fitted_frames", rep.frame_surfaces},
           {"iou_before", rep.frame_surface_iou_before}, {"iou_after", rep.frame_surface_iou_after},
-          {"max_offset_mm", 1000.0 * largest}, {"temporal_sigma", o.frame_surface.temporal_sigma}};
+          {"max_offset_mm", 1000.0 * largest}, {"temporal_sigma_frames", o.frame_surface.temporal_sigma_frames(take_fps)}};
 }
 
 nlohmann::json surface_fit_record(const SurfaceFit& fit) {
@@ -425,7 +427,7 @@ nlohmann::json tracking_settings(const TrackingJobOptions& o) {
                     {"fit_frame_surfaces", o.fit_frame_surfaces},
                     {"frame_surface_smoothness", o.frame_surface.fit.smoothness},
                     {"frame_surface_bound_m", o.frame_surface.fit.max_outward},
-                    {"frame_surface_temporal_sigma", o.frame_surface.temporal_sigma},
+                    {"frame_surface_temporal_sigma", o.frame_surface.temporal_sigma},  // negative: fps / 30
                     {"use_detections", o.use_detections},
                     {"use_keypoint_poses", o.use_keypoint_poses},
                     {"keypoint_pose_confidence", o.keypoint_pose_confidence},
@@ -569,7 +571,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
     const auto tf = Clock::now();
     report_progress(progress, 0.95, "a surface for every frame");
     frame_surfaces = fit_surfaces_per_frame(take, results, widths.shape(), mesh, scale, o, progress, rep);
-    if (frame_surfaces) body["mesh"]["frame_surfaces"] = frame_surfaces_record(*frame_surfaces, rep, o);
+    if (frame_surfaces) body["mesh"]["frame_surfaces"] = frame_surfaces_record(*frame_surfaces, rep, o, take.fps);
     rep.seconds_frame_surfaces = seconds_since(tf);
   }
   take.body_model = body;

@@ -190,6 +190,9 @@ SurfaceFit fit_surface_to_masks(const BodyShape& shape, const BodyMesh& mesh, co
 FrameSurfaces fit_frame_surfaces(const BodyShape& shape, const BodyMesh& mesh, size_t frames,
                                  const std::function<ShapeSample(size_t)>& sample_of, const CameraModel& camera,
                                  const FrameSurfaceSettings& s, const std::function<void(size_t done)>& on_frame) {
+  if (s.temporal_sigma < 0)
+    throw InputError("frame surfaces: the temporal sigma's default depends on the frame rate; resolve it with "
+                     "temporal_sigma_frames(fps) first");
   FrameSurfaces out;
   out.offsets.assign(frames, std::vector<float>(mesh.positions.size(), 0.0f));
   std::vector<double> before(frames, -1.0), after(frames, -1.0);

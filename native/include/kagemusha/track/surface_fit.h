@@ -14,6 +14,7 @@
 //    Laplacian) carries them to the vertices never on an outline;
 //  - a few rounds, as moving the surface changes its outline.
 // Offsets are bounded, so a wrong mask cannot grow the body without limit.
+#include <algorithm>
 #include <functional>
 #include <vector>
 
@@ -57,7 +58,14 @@ SurfaceFit fit_surface_to_masks(const BodyShape& shape, const BodyMesh& mesh, co
 // counts), then smoothed over time so the surface does not flicker.
 struct FrameSurfaceSettings {
   SurfaceFitSettings fit = per_frame_fit();
-  double temporal_sigma = 1.0;  // Gaussian over neighbouring frames, in frames (0: none)
+  // Gaussian over neighbouring frames, sigma in frames (0: none; negative:
+  // the tracking stage's default, a thirtieth of a second: 2 frames at 60
+  // fps). On the ground-truth walk at 60 fps, sigma 1 / 2 / 4 frames: held-out
+  // mesh IoU 0.862 / 0.857 / 0.846, the surface's change between consecutive
+  // frames 1.6 / 1.2 / 0.8 mm on average, 10.9 / 6.9 / 3.8 mm at the 99th
+  // percentile (the flicker of the outline).
+  double temporal_sigma = -1.0;
+  double temporal_sigma_frames(double fps) const { return temporal_sigma >= 0 ? temporal_sigma : std::max(1.0, fps / 30.0); }
 
   static SurfaceFitSettings per_frame_fit() {
     SurfaceFitSettings s;
@@ -69,6 +77,7 @@ struct FrameSurfaceSettings {
   }
 };
 
+// `settings.temporal_sigma` must be resolved (>= 0: temporal_sigma_frames).
 // Frame i's sample comes from `sample_of(i)` (called from several threads,
 // once per frame, so masks need not all be held at once); one with an empty
 // mask has no surface of its own (offsets 0, left out of the temporal
