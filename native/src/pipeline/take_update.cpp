@@ -9,12 +9,15 @@ namespace kagemusha {
 namespace fs = std::filesystem;
 namespace {
 
-// Copy everything of the old take but its manifest into the staging folder
-// (and but its masks when the new take's frames no longer come from the video).
-void copy_take_payload(const fs::path& from, const fs::path& staging, bool with_masks = true) {
+// Copy everything of the old take but its manifest, Blender's derived files
+// and the entries `skip` names into the staging folder (and but its masks when
+// the new take's frames no longer come from the video).
+void copy_take_payload(const fs::path& from, const fs::path& staging, bool with_masks,
+                       const std::vector<std::string>& skip = {}) {
   for (const auto& entry : fs::directory_iterator(from)) {
-    const fs::path name = entry.path().filename();
-    if (name == kTakeManifestName) continue;
+    const std::string name = entry.path().filename().string();
+    if (name == kTakeManifestName || name == "blender_cache") continue;
+    if (std::find(skip.begin(), skip.end(), name) != skip.end()) continue;
     if (!with_masks && (name == "masks" || name == "contact_sheet.png")) continue;
     fs::copy(entry.path(), staging / entry.path().filename(),
              fs::copy_options::recursive | fs::copy_options::overwrite_existing);
@@ -24,9 +27,10 @@ void copy_take_payload(const fs::path& from, const fs::path& staging, bool with_
 }  // namespace
 
 void write_updated_take(const fs::path& source_dir, const fs::path& target_dir, const Take& take,
+                        const std::vector<std::string>& not_carried,
                         const std::function<void(const fs::path&)>& extra_payload) {
   write_take(target_dir, take, [&](const fs::path& staging) {
-    copy_take_payload(source_dir, staging);
+    copy_take_payload(source_dir, staging, true, not_carried);
     if (extra_payload) extra_payload(staging);
   });
 }

@@ -252,8 +252,8 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   // The per-frame textures go to a folder beside the target first (the stage's
   // record then holds their count and time) and move into the new take whole.
   const fs::path target = o.output_take.empty() ? o.take : o.output_take;
-  const fs::path frames_dir = fs::absolute(target).parent_path() / ("." + target.filename().string() + ".frames.tmp");
-  fs::remove_all(frames_dir);
+  const fs::path frames_dir =
+      fs::absolute(target).parent_path() / ("." + target.filename().string() + ".frames" + unique_suffix());
   struct RemoveOnExit {
     fs::path dir;
     ~RemoveOnExit() {
@@ -272,8 +272,8 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
                 {"frame_texture_size", o.frame_texture_size}, {"frame_prior", o.frame_prior}},
                rep.seconds, rep.to_json());
   report_progress(progress, 0.95, "writing the textures");
-  write_updated_take(o.take, target, take, [&](const fs::path& staging) {
-    fs::remove_all(staging / "texture_frames");  // an earlier run's, perhaps of another range
+  // An earlier run's per-frame textures (perhaps of another range) are not carried over.
+  write_updated_take(o.take, target, take, {"texture_frames"}, [&](const fs::path& staging) {
     if (o.frame_window > 0) fs::rename(frames_dir / "texture_frames", staging / "texture_frames");
     write_texture_exr(staging / "texture.exr", linear);
     write_png(staging / "texture.png", preview);

@@ -579,10 +579,10 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
   rep.frames_per_second = rep.seconds > 0 ? rep.frames / rep.seconds : 0.0;
   record_stage(take, "tracking", tracking_settings(o), rep.seconds, rep.to_json());
   report_progress(progress, 0.97, "writing the take");
-  write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take,
+  // An earlier run's per-frame surfaces (of another mesh) are not carried over.
+  write_updated_take(o.take, o.output_take.empty() ? o.take : o.output_take, take, {kFrameSurfacesFile},
                      [&](const fs::path& staging) {
                        write_body_mesh(staging / kBodyMeshFile, mesh);
-                       fs::remove(staging / kFrameSurfacesFile);  // an earlier run's, of another mesh
                        if (frame_surfaces) write_frame_surfaces(staging / kFrameSurfacesFile, *frame_surfaces);
                      });
   report_progress(progress, 1.0, "tracking done");

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <deque>
 #include <mutex>
 #include <thread>
 #include <utility>
@@ -257,24 +258,31 @@ void smooth_offsets_over_time(std::vector<std::vector<float>>& offsets, const st
   const int radius = static_cast<int>(std::ceil(2.5 * sigma));
   std::vector<double> kernel(static_cast<size_t>(radius) + 1);
   for (int k = 0; k <= radius; ++k) kernel[static_cast<size_t>(k)] = std::exp(-0.5 * k * k / (sigma * sigma));
-  const std::vector<std::vector<float>> raw = offsets;
-  const int n = static_cast<int>(raw.size());
+  // Rows are smoothed in place, in order: frames after i are still raw, the
+  // raw rows of the `radius` frames before it are kept aside.
+  std::deque<std::vector<float>> before;  // raw rows i - before.size() .. i - 1
+  const int n = static_cast<int>(offsets.size());
   for (int i = 0; i < n; ++i) {
-    if (!fitted[static_cast<size_t>(i)]) continue;
-    std::vector<double> sum(raw[static_cast<size_t>(i)].size(), 0.0);
-    double total = 0.0;
-    // A frame without a fit ends the neighbourhood: the surface does not
-    // reach across a lost stretch of the track.
-    for (const int direction : {-1, 1})
-      for (int k = direction < 0 ? 0 : 1; k <= radius; ++k) {
-        const int j = i + direction * k;
-        if (j < 0 || j >= n || !fitted[static_cast<size_t>(j)]) break;
-        const double w = kernel[static_cast<size_t>(k)];
-        const std::vector<float>& o = raw[static_cast<size_t>(j)];
-        for (size_t v = 0; v < o.size(); ++v) sum[v] += w * o[v];
-        total += w;
-      }
-    for (size_t v = 0; v < sum.size(); ++v) offsets[static_cast<size_t>(i)][v] = static_cast<float>(sum[v] / total);
+    std::vector<float> raw = offsets[static_cast<size_t>(i)];
+    if (fitted[static_cast<size_t>(i)]) {
+      std::vector<double> sum(raw.size(), 0.0);
+      double total = 0.0;
+      // A frame without a fit ends the neighbourhood: the surface does not
+      // reach across a lost stretch of the track.
+      for (const int direction : {-1, 1})
+        for (int k = direction < 0 ? 0 : 1; k <= radius; ++k) {
+          const int j = i + direction * k;
+          if (j < 0 || j >= n || !fitted[static_cast<size_t>(j)]) break;
+          const std::vector<float>& row =
+              j == i ? raw : j > i ? offsets[static_cast<size_t>(j)] : before[before.size() - static_cast<size_t>(k)];
+          const double w = kernel[static_cast<size_t>(k)];
+          for (size_t v = 0; v < row.size(); ++v) sum[v] += w * row[v];
+          total += w;
+        }
+      for (size_t v = 0; v < sum.size(); ++v) offsets[static_cast<size_t>(i)][v] = static_cast<float>(sum[v] / total);
+    }
+    before.push_back(std::move(raw));
+    if (static_cast<int>(before.size()) > radius) before.pop_front();
   }
 }
 

@@ -13,9 +13,7 @@
 namespace fs = std::filesystem;
 
 namespace kagemusha {
-namespace {
 
-// A name unique within this process and unlikely to collide across processes.
 std::string unique_suffix() {
   static std::atomic<unsigned> counter{0};
   const auto now = std::chrono::steady_clock::now().time_since_epoch().count();
@@ -23,6 +21,8 @@ std::string unique_suffix() {
   s << ".tmp-" << ::getpid() << "-" << now << "-" << counter++;
   return s.str();
 }
+
+namespace {
 
 void fsync_path(const fs::path& path) {
   const int fd = ::open(path.c_str(), O_RDONLY);

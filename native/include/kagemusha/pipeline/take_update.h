@@ -6,14 +6,18 @@
 #include <filesystem>
 #include <functional>
 #include <string>
+#include <vector>
 
 #include "kagemusha/take/take.h"
 
 namespace kagemusha {
 
-// `extra_payload(staging)` may write further files of the new take.
+// `extra_payload(staging)` may write further files of the new take; the old
+// take's entries named in `not_carried` (what the stage makes anew) are not
+// copied. Blender's derived files (blender_cache/) never are: the importer
+// rebuilds them.
 void write_updated_take(const std::filesystem::path& source_dir, const std::filesystem::path& target_dir,
-                        const Take& take,
+                        const Take& take, const std::vector<std::string>& not_carried = {},
                         const std::function<void(const std::filesystem::path&)>& extra_payload = {});
 
 // A new take made from another one (an edited, retargeted or re-simulated

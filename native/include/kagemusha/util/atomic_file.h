@@ -17,6 +17,10 @@ void write_file_atomic(const std::filesystem::path& path, const std::string& con
 void replace_directory_atomic(const std::filesystem::path& target_dir,
                               const std::function<void(const std::filesystem::path&)>& fill);
 
+// ".tmp-PID-TIME-N": a name suffix unique within this process and unlikely
+// to collide across processes, for temporary files and folders.
+std::string unique_suffix();
+
 // Read a whole file; throws FileError naming the path if it cannot.
 std::string read_file(const std::filesystem::path& path);
 
