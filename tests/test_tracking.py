@@ -376,7 +376,7 @@ def test_every_frame_has_its_own_surface(native, captured, clip, tmp_path):
     record = manifest["body_model"]["mesh"]["frame_surfaces"]
     tracked = [f for f in manifest["frames"] if f.get("pose") and f["pose"]["source"] == "flow"]
     assert record["fitted_frames"] >= len(tracked) - 2 and record["iou_after"] > record["iou_before"] + 0.03, record
-    assert 0 < record["max_offset_mm"] <= 30.0 + 0.3
+    assert 0 < record["max_offset_mm"] <= record["bound_mm"] * 1.01 and record["bound_mm"] <= 60
     first, offsets = native.read_frame_surfaces(os.path.join(take, record["file"]))
     assert first == record["first"] and len(offsets) == record["last"] - first + 1
     camera = {c.name: c for c in native.read_calibration(os.path.join(clip, "calibration.json"))}["cam1"]

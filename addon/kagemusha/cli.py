@@ -564,7 +564,7 @@ def _add_track_arguments(p):
                         "masks of 40 well-tracked frames, so the double has the person's outline; docs/body-mesh.md)")
     p.add_argument("--no-frame-surfaces", action="store_true",
                    help="one surface for the whole clip (default: every tracked frame also gets its own, within "
-                        "3 cm of it, fitted to that frame's mask: the outline of the moment; docs/body-mesh.md)")
+                        "4.5 cm of it, fitted to that frame's mask: the outline of the moment; docs/body-mesh.md)")
 
 
 def main(argv):

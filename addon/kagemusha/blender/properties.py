@@ -64,7 +64,7 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
         default=True)
     use_frame_surfaces: bpy.props.BoolProperty(
         name="Per-Frame Surface", description="Import the take's surface of every frame (the body mesh fitted to "
-        "that frame's mask, within 3 cm) as a Mesh Cache before the Armature; off: one surface for the whole clip",
+        "that frame's mask, within 4.5 cm) as a Mesh Cache before the Armature; off: one surface for the whole clip",
         default=True)
     use_frame_textures: bpy.props.BoolProperty(
         name="Per-Frame Texture", description="Import the take's texture of every frame (gathered from the frames "

@@ -4,7 +4,9 @@ The take's body mesh (body_mesh.kgmesh, built by the tracking stage) is in
 its bind pose; the armature Blender builds rests in the model's zero pose
 (docs/body-model.md), so the mesh is skinned to that pose first and then
 bound to the armature with the same weights. Motion: one key per tracked
-frame for every bone's rotation and the torso's location.
+frame for every bone's rotation and the torso's location. Each frame's own
+surface (surface_frames.kgsurf) becomes a point cache of rest meshes that a
+Mesh Cache modifier plays ahead of the armature.
 """
 import os
 
@@ -90,12 +92,14 @@ def surface_cache(native, take_dir, manifest, rest_positions):
         raise ValueError(f"{take_dir}: the per-frame surfaces are of another body mesh ({offsets.shape[1]} vertices, "
                          f"the mesh has {len(rest_positions)}); track the take again")
     path = os.path.join(take_dir, SURFACE_CACHE)
-    sources = [mesh_path(take_dir, manifest), os.path.join(take_dir, manifest["body_model"]["mesh"]["frame_surfaces"]["file"])]
+    mesh_file = mesh_path(take_dir, manifest)
+    # The rest mesh comes from the mesh file and the body model in take.json.
+    sources = [mesh_file, os.path.join(take_dir, manifest["body_model"]["mesh"]["frame_surfaces"]["file"]),
+               os.path.join(take_dir, "take.json")]
     if _cache_is_fresh(path, sources, len(offsets), len(rest_positions)):
         return path, first
     # Skinning is linear in the offsets: a vertex moved d along its bind normal rests at
     # rest + d * (the normal skinned to the rest pose).
-    mesh_file = mesh_path(take_dir, manifest)
     moved, _ = native.pose_body_mesh(mesh_file, manifest["body_model"], ZERO_POSE,
                                      offsets=np.ones(len(rest_positions), np.float32))
     unmoved, _ = native.pose_body_mesh(mesh_file, manifest["body_model"], ZERO_POSE)

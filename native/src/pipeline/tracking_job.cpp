@@ -360,7 +360,10 @@ nlohmann::json frame_surfaces_record(const FrameSurfaceOffsets& s, const Trackin
   return {{"file", kFrameSurfacesFile}, {"format", "KGSURF01"}, {"first", s.first_frame},
           {"last", s.first_frame + static_cast<int>(s.offsets.size()) - 1}, {"fitted_frames", rep.frame_surfaces},
           {"iou_before", rep.frame_surface_iou_before}, {"iou_after", rep.frame_surface_iou_after},
-          {"max_offset_mm", 1000.0 * largest}, {"temporal_sigma_frames", o.frame_surface.temporal_sigma_frames(take_fps)}};
+          {"max_offset_mm", 1000.0 * largest},
+          {"bound_mm", 1000.0 * std::max(o.frame_surface.fit.max_inward, o.frame_surface.fit.max_outward)},
+          {"smoothness", o.frame_surface.fit.smoothness},
+          {"temporal_sigma_frames", o.frame_surface.temporal_sigma_frames(take_fps)}};
 }
 
 nlohmann::json surface_fit_record(const SurfaceFit& fit) {

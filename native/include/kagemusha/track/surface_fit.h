@@ -54,8 +54,8 @@ SurfaceFit fit_surface_to_masks(const BodyShape& shape, const BodyMesh& mesh, co
 // pressed against the shin in one step and loose in the next, a limb a few
 // pixels off where the pose is. Each frame's own surface is the clip's fitted
 // mesh fitted again to that frame's mask alone, within a few centimetres
-// (a single mask says little, so the bounds are tight and every measurement
-// counts), then smoothed over time so the surface does not flicker.
+// (a single mask says little, so the bounds are a few centimetres and every
+// measurement counts), then smoothed over time so the surface does not flicker.
 struct FrameSurfaceSettings {
   SurfaceFitSettings fit = per_frame_fit();
   // Gaussian over neighbouring frames, sigma in frames (0: none; negative:
@@ -67,11 +67,17 @@ struct FrameSurfaceSettings {
   double temporal_sigma = -1.0;
   double temporal_sigma_frames(double fps) const { return temporal_sigma >= 0 ? temporal_sigma : std::max(1.0, fps / 30.0); }
 
+  // Ground-truth walk, held-out source-view frames rendered in Blender, PSNR
+  // in the person's mask: smoothness 0.5 / 0.25 / 0.1 at +-3 cm 16.98 / 17.32
+  // / 17.52 dB; 0.25 and 0.1 at +-4.5 cm 17.65 / 17.98; 0.25 at +-6 cm 17.80
+  // (docs/body-mesh.md). The looser the fit, the more the outline follows each
+  // mask's own noise: consecutive frames' surfaces differ by 9.2 mm at the 99th
+  // percentile here, 6.9 at 0.5 and +-3 cm.
   static SurfaceFitSettings per_frame_fit() {
     SurfaceFitSettings s;
-    s.smoothness = 0.5;
-    s.max_inward = 0.03;
-    s.max_outward = 0.03;
+    s.smoothness = 0.1;
+    s.max_inward = 0.045;
+    s.max_outward = 0.045;
     s.min_observations = 1;  // one frame: one measurement per rim vertex
     return s;
   }
