@@ -409,10 +409,11 @@ def test_every_frame_has_its_own_surface(native, captured, clip, tmp_path):
         f.truncate(os.path.getsize(surfaces) - 7)
     with pytest.raises(native.Error, match="truncated or foreign"):
         double.surface_cache(native, copy, manifest, rest)
-    # Off: no file, no record (and a re-track removes an earlier run's file).
+    # Off: no file, no record (and a re-track removes an earlier run's file and Blender's cache).
+    assert os.path.isdir(os.path.join(copy, "blender_cache"))
     native.track_take(copy, fit_frame_surfaces=False)
     assert "frame_surfaces" not in native.read_take(copy)["body_model"]["mesh"]
-    assert not os.path.exists(surfaces)
+    assert not os.path.exists(surfaces) and not os.path.exists(os.path.join(copy, "blender_cache"))
 
 
 def test_render_from_a_new_viewpoint_and_the_source_plate(native, captured, tmp_path):
