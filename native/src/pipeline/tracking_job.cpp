@@ -334,7 +334,7 @@ std::optional<FrameSurfaceOffsets> fit_surfaces_per_frame(const Take& take, cons
   const CameraModel camera = surface_fit_camera(take, work_scale);
   FrameSurfaceSettings settings = o.frame_surface;
   settings.temporal_sigma = settings.temporal_sigma_frames(take.fps);
-  const FrameSurfaces fits = fit_frame_surfaces(
+  FrameSurfaces fits = fit_frame_surfaces(
       shape, mesh, count,
       [&](size_t k) -> ShapeSample {
         const int i = take_row[k];
@@ -349,7 +349,7 @@ std::optional<FrameSurfaceOffsets> fit_surfaces_per_frame(const Take& take, cons
   rep.frame_surfaces = fits.fitted;
   rep.frame_surface_iou_before = fits.iou_before;
   rep.frame_surface_iou_after = fits.iou_after;
-  return FrameSurfaceOffsets{first_frame, fits.offsets};
+  return FrameSurfaceOffsets{first_frame, std::move(fits.offsets)};
 }
 
 nlohmann::json frame_surfaces_record(const FrameSurfaceOffsets& s, const TrackingJobReport& rep,
