@@ -73,8 +73,11 @@ struct FrameSurfaceSettings {
   // (docs/body-mesh.md). The looser the fit, the more the outline follows each
   // mask's own noise: consecutive frames' surfaces differ by 9.2 mm at the 99th
   // percentile here, 6.9 at 0.5 and +-3 cm.
+  // Two rounds, not three: the same held-out figure (17.99 dB) and source-view
+  // fit (IoU 0.879 against 0.880) on the walk, 30 % less time on pose2sim.
   static SurfaceFitSettings per_frame_fit() {
     SurfaceFitSettings s;
+    s.rounds = 2;
     s.smoothness = 0.1;
     s.max_inward = 0.045;
     s.max_outward = 0.045;
