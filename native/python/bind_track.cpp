@@ -366,6 +366,20 @@ void bind_track(py::module_& m) {
       "A take's per-frame surfaces (surface_frames.kgsurf): (first source frame, offsets frames x vertices, "
       "metres along the body mesh's normals).");
   m.def(
+      "write_frame_surfaces",
+      [](const std::filesystem::path& path, int first_frame, const py::array_t<float, py::array::c_style | py::array::forcecast>& offsets) {
+        if (offsets.ndim() != 2) throw py::value_error("offsets must be frames x vertices");
+        FrameSurfaceOffsets s;
+        s.first_frame = first_frame;
+        auto o = offsets.unchecked<2>();
+        s.offsets.assign(static_cast<size_t>(o.shape(0)), std::vector<float>(static_cast<size_t>(o.shape(1))));
+        for (py::ssize_t f = 0; f < o.shape(0); ++f)
+          for (py::ssize_t v = 0; v < o.shape(1); ++v) s.offsets[static_cast<size_t>(f)][static_cast<size_t>(v)] = o(f, v);
+        write_frame_surfaces(path, s);
+      },
+      py::arg("path"), py::arg("first_frame"), py::arg("offsets"),
+      "Write per-frame surfaces (frames x vertices, metres) as read_frame_surfaces reads them, atomically.");
+  m.def(
       "render_mesh_mask",
       [](const std::filesystem::path& path, const py::object& shape, const py::object& pose, const CameraModel& camera,
          const std::optional<std::vector<float>>& offsets) {

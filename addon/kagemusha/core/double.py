@@ -99,11 +99,10 @@ def surface_cache(native, take_dir, manifest, rest_positions):
     if _cache_is_fresh(path, sources, len(offsets), len(rest_positions)):
         return path, first
     # Skinning is linear in the offsets: a vertex moved d along its bind normal rests at
-    # rest + d * (the normal skinned to the rest pose).
+    # rest + d * (the normal skinned to the rest pose), which is the mesh moved by 1 m less the rest.
     moved, _ = native.pose_body_mesh(mesh_file, manifest["body_model"], ZERO_POSE,
                                      offsets=np.ones(len(rest_positions), np.float32))
-    unmoved, _ = native.pose_body_mesh(mesh_file, manifest["body_model"], ZERO_POSE)
-    direction = ((moved - unmoved) @ rig.REST.T).astype(np.float32)
+    direction = (moved @ rig.REST.T - rest_positions).astype(np.float32)
     try:
         write_point_cache(path, rest_positions, direction, offsets, first)
     except OSError:

@@ -42,9 +42,10 @@ struct FrameView {
 std::optional<FrameSurfaceOffsets> read_take_frame_surfaces(const Take& take, const fs::path& dir, const BodyMesh& mesh) {
   const nlohmann::json& record = take.body_model->at("mesh");
   if (!record.contains("frame_surfaces")) return std::nullopt;
-  FrameSurfaceOffsets s = read_frame_surfaces(dir / record.at("frame_surfaces").at("file").get<std::string>());
+  const fs::path path = dir / record.at("frame_surfaces").at("file").get<std::string>();
+  FrameSurfaceOffsets s = read_frame_surfaces(path);
   if (!s.offsets.empty() && s.offsets.front().size() != mesh.positions.size())
-    throw FormatError((dir / kFrameSurfacesFile).string(), "",
+    throw FormatError(path.string(), "",
                       "the per-frame surfaces are of another body mesh (" + std::to_string(s.offsets.front().size()) +
                           " vertices, the mesh has " + std::to_string(mesh.positions.size()) + "); track the take again");
   return s;

@@ -200,39 +200,31 @@ FrameSurfaces fit_frame_surfaces(const BodyShape& shape, const BodyMesh& mesh, s
   // Frames are independent: one worker per core, the calling thread among
   // them (it alone reports progress: the callback may not be thread-safe).
   std::atomic<size_t> next{0};
+  std::exception_ptr failure;
+  std::mutex failure_lock;
+  // The first failure is kept and ends every worker's loop; it is rethrown once all have joined.
   auto work = [&](bool reports) {
-    for (size_t i = next++; i < frames; i = next++) {
-      const ShapeSample sample = sample_of(i);
-      if (!sample.mask.empty()) {
-        const SurfaceFit fit = fit_surface_to_masks(shape, mesh, {sample}, camera, s.fit);
-        out.offsets[i] = fit.offsets;
-        before[i] = fit.iou_before;
-        after[i] = fit.iou_after;
+    try {
+      for (size_t i = next++; i < frames; i = next++) {
+        const ShapeSample sample = sample_of(i);
+        if (!sample.mask.empty()) {
+          const SurfaceFit fit = fit_surface_to_masks(shape, mesh, {sample}, camera, s.fit);
+          out.offsets[i] = fit.offsets;
+          before[i] = fit.iou_before;
+          after[i] = fit.iou_after;
+        }
+        if (reports && on_frame) on_frame(std::min<size_t>(next, frames));
       }
-      if (reports && on_frame) on_frame(std::min<size_t>(next, frames));
+    } catch (...) {
+      std::lock_guard<std::mutex> hold(failure_lock);
+      if (!failure) failure = std::current_exception();
+      next = frames;
     }
   };
   const unsigned helpers = std::max(1u, std::thread::hardware_concurrency()) - 1;
   std::vector<std::thread> threads;
-  std::exception_ptr failure;
-  std::mutex failure_lock;
-  for (unsigned k = 0; k < helpers && k + 1 < frames; ++k)
-    threads.emplace_back([&] {
-      try {
-        work(false);
-      } catch (...) {
-        std::lock_guard<std::mutex> hold(failure_lock);
-        failure = std::current_exception();
-        next = frames;
-      }
-    });
-  try {
-    work(true);
-  } catch (...) {
-    std::lock_guard<std::mutex> hold(failure_lock);
-    failure = std::current_exception();
-    next = frames;
-  }
+  for (unsigned k = 0; k < helpers && k + 1 < frames; ++k) threads.emplace_back(work, false);
+  work(true);
   for (std::thread& t : threads) t.join();
   if (failure) std::rethrow_exception(failure);
 
