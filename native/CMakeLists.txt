@@ -42,6 +42,7 @@ add_library(kagemusha_core STATIC
   src/track/flow_tracker.cpp
   src/track/shape_refinement.cpp
   src/track/surface_fit.cpp
+  src/texture/room_plate.cpp
   src/texture/texture_atlas.cpp
   src/model/body_model.cpp
   src/model/joint_fit.cpp

@@ -438,3 +438,48 @@ def test_render_from_a_new_viewpoint_and_the_source_plate(native, captured, tmp_
     result = run("render", take, "-o", str(refused), "--orbit", "45", "--background", "plate", "-q")
     assert result.returncode == 2 and "only seen from the source camera" in result.stderr
     assert not refused.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["orbit.mp4", "plate.mp4"]
+
+
+def test_the_room_without_the_person_is_the_empty_room(native, captured, clip, tmp_path):
+    """The texture stage's room plate is the ground truth's empty room (its render without the actor) as
+    closely as the video's own person-free pixels are; rendered from the source camera over it, the double
+    walks through the empty room; other cameras and takes without one are refused clearly."""
+    import cv2
+
+    take, _ = captured
+    manifest = native.read_take(take)
+    record = manifest["room"]
+    room = cv2.imread(os.path.join(take, record["plate"])).astype(float)
+    truth = cv2.imread(os.path.join(clip, "cam1_plate.png")).astype(float)
+    assert room.shape == truth.shape and record["frames"] >= 8 and record["never_free_share"] < 0.02
+
+    def psnr(a, b, where):
+        return 10 * np.log10(255.0 ** 2 / max(((a - b)[where] ** 2).mean(), 1e-9))
+
+    video = cv2.VideoCapture(os.path.join(clip, "cam1.mp4"))
+    video.set(cv2.CAP_PROP_POS_FRAMES, 30)
+    frame = video.read()[1].astype(float)
+    person = native.read_mask(os.path.join(take, manifest["frames"][30]["mask"])) > 0
+    away = ~(cv2.dilate(person.astype(np.uint8), np.ones((25, 25), np.uint8)) > 0)
+    floor = psnr(frame, truth, away)  # the codec's own error on the room
+    assert psnr(room, truth, away) > floor - 1.0, (psnr(room, truth, away), floor)
+    # Where the person stood in that frame the plate shows the room, not her.
+    assert psnr(room, truth, person) > 30 and psnr(frame, truth, person) < 20
+
+    out = tmp_path / "room.mp4"
+    result = run("render", take, "-o", str(out), "--background", "room", "--engine", "workbench",
+                 "--frames", "30:31", "-q")
+    assert result.returncode == 0, result.stderr[-3000:]
+    rendered = cv2.VideoCapture(str(out)).read()[1].astype(float)
+    drawn = cv2.dilate(person.astype(np.uint8), np.ones((41, 41), np.uint8)) > 0
+    assert psnr(rendered, truth, ~drawn) > 30   # around the double: the empty room
+    assert np.abs(rendered - truth)[person].mean() > 20  # on it: the double, not the room
+
+    refused = run("render", take, "-o", str(tmp_path / "no.mp4"), "--orbit", "45", "--background", "room", "-q")
+    assert refused.returncode == 2 and "source camera" in refused.stderr
+    bare = str(tmp_path / "bare")
+    native.texture_take(take, output=bare, frame_window=0, room_plate=False)
+    assert "room" not in native.read_take(bare) and not os.path.exists(os.path.join(bare, "room_plate.png"))
+    refused = run("render", bare, "-o", str(tmp_path / "no.mp4"), "--background", "room", "-q")
+    assert refused.returncode == 2 and "no room plate" in refused.stderr
+    assert not (tmp_path / "no.mp4").exists()

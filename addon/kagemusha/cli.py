@@ -178,7 +178,7 @@ def cmd_texture(args):
                                  size=args.size, stride=args.stride, hold_out_every=args.hold_out_every,
                                  robust_scale=args.robust, sharpness_floor=0.0 if args.no_sharpness else 0.05,
                                  frame_window=args.frame_window, frame_texture_size=args.frame_size,
-                                 progress=ProgressLine(not args.quiet))
+                                 room_plate=not args.no_room_plate, progress=ProgressLine(not args.quiet))
     print(json.dumps({"take": os.path.abspath(args.output or args.take), **report}, indent=1))
     return 0
 
@@ -461,6 +461,8 @@ def build_parser():
     p.add_argument("--frame-window", type=int, default=5, metavar="N",
                    help="per-frame textures from the tracked frames within N of each frame (default 5; 0: none)")
     p.add_argument("--frame-size", type=int, default=512, help="per-frame texture size in texels (default 512)")
+    p.add_argument("--no-room-plate", action="store_true",
+                   help="do not make the room without the person (room_plate.png, for render --background room)")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=cmd_texture)
 
@@ -474,8 +476,9 @@ def build_parser():
     p.add_argument("--distance", type=float, metavar="M", help="metres from the person (default: the source's)")
     p.add_argument("--engine", choices=["eevee", "cycles", "workbench"], default="eevee")
     p.add_argument("--samples", type=int, default=32, help="Cycles samples")
-    p.add_argument("--background", choices=["color", "image", "plate"], default="color",
-                   help="plain colour (--colour), an image (--image), or the source video (source camera only)")
+    p.add_argument("--background", choices=["color", "image", "plate", "room"], default="color",
+                   help="plain colour (--colour), an image (--image), the source video (source camera only), or "
+                   "the room without the person (the take's room plate; source camera only)")
     p.add_argument("--colour", default="grey", help="background colour: grey, black, white, green, blue or #rrggbb")
     p.add_argument("--image", help="background image for --background image")
     p.add_argument("--scale", type=float, default=1.0, help="output size as a share of the source's (e.g. 0.5)")

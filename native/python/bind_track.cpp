@@ -400,7 +400,7 @@ void bind_track(py::module_& m) {
       "texture_take",
       [](const std::filesystem::path& take, const std::string& output, int size, int stride, int hold_out_every,
          double robust_scale, double sharpness_floor, int frame_window, int frame_texture_size, double frame_prior,
-         const py::object& progress) {
+         bool room_plate, int room_plate_frames, const py::object& progress) {
         TextureJobOptions o;
         o.take = take;
         o.output_take = output;
@@ -412,6 +412,8 @@ void bind_track(py::module_& m) {
         o.frame_window = frame_window;
         o.frame_texture_size = frame_texture_size;
         o.frame_prior = frame_prior;
+        o.room_plate = room_plate;
+        o.room_plate_frames = room_plate_frames;
         const TextureJobReport r =
             python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_texture_job(o, cb); });
         return json_to_python(r.to_json());
@@ -421,9 +423,12 @@ void bind_track(py::module_& m) {
       py::arg("sharpness_floor") = TextureSettings{}.sharpness_floor,
       py::arg("frame_window") = TextureJobOptions{}.frame_window,
       py::arg("frame_texture_size") = TextureJobOptions{}.frame_texture_size,
-      py::arg("frame_prior") = TextureJobOptions{}.frame_prior, py::arg("progress") = nullptr,
-      "Gather the body mesh's texture atlas from a tracked take (texture.exr/.png, texture_confidence.png) and, "
-      "with frame_window > 0, a texture per frame from the frames around it (texture_frames/).");
+      py::arg("frame_prior") = TextureJobOptions{}.frame_prior,
+      py::arg("room_plate") = TextureJobOptions{}.room_plate,
+      py::arg("room_plate_frames") = TextureJobOptions{}.room_plate_frames, py::arg("progress") = nullptr,
+      "Gather the body mesh's texture atlas from a tracked take (texture.exr/.png, texture_confidence.png), "
+      "with frame_window > 0 a texture per frame from the frames around it (texture_frames/), and with "
+      "room_plate the room without the person (room_plate.png, the manifest's room).");
   m.def(
       "detect_take_keypoints",
       [](const std::filesystem::path& take, const std::string& output, const std::string& model,

@@ -7,6 +7,7 @@
 
 #include "kagemusha/model/body_mesh.h"
 #include "kagemusha/model/rasterizer.h"
+#include "kagemusha/texture/room_plate.h"
 #include "kagemusha/texture/texture_atlas.h"
 #include "kagemusha/util/errors.h"
 
@@ -176,6 +177,61 @@ TEST(Texture, RejectsMismatchedInput) {
   TextureAccumulator atlas(mesh, TextureSettings{256});
   const cv::Mat image(100, 100, CV_8UC3, cv::Scalar::all(0));
   EXPECT_THROW(atlas.add_frame({}, {}, image, {}, CameraModel::default_guess(100, 100)), InputError);
+}
+
+
+// A room (noise, so any misplaced pixel shows) with a person walking across it
+// who casts a shadow just outside her mask, and a post she stands behind in
+// every frame: the plate is the room wherever she ever left, her shadow gone;
+// the post's spot, never free, is counted and filled.
+TEST(RoomPlate, TheMedianOfTheFreeFramesIsTheRoomWithoutThePerson) {
+  cv::Mat room(120, 200, CV_8UC3);
+  cv::randu(room, cv::Scalar::all(30), cv::Scalar::all(220));
+  RoomPlateBuilder builder;
+  const cv::Rect always(96, 20, 8, 60);  // she covers this in every frame
+  for (int k = 0; k < 9; ++k) {
+    cv::Mat frame = room.clone(), mask(room.size(), CV_8U, cv::Scalar(0));
+    const cv::Rect person(10 + 18 * k, 20, 24, 80);
+    frame(person).setTo(cv::Scalar(20, 40, 200));
+    frame(always).setTo(cv::Scalar(20, 40, 200));
+    cv::Mat shadow = frame(cv::Rect(person.x, person.br().y, person.width, 6));
+    shadow *= 0.5;  // outside the mask: the margin keeps it out of the plate
+    mask(person).setTo(255);
+    mask(always).setTo(255);
+    builder.add(frame, mask);
+  }
+  const RoomPlate plate = builder.build();
+  EXPECT_EQ(plate.frames, 9);
+  const double never = static_cast<double>(always.area()) / room.total();
+  EXPECT_GT(plate.never_free_share, never);          // the margin grows the post's spot
+  EXPECT_LT(plate.never_free_share, 4.0 * never);
+  cv::Mat error;
+  cv::absdiff(plate.image, room, error);
+  cv::Mat seen(room.size(), CV_8U, cv::Scalar(255));
+  seen(cv::Rect(always.x - 4, 0, always.width + 8, room.rows)).setTo(0);
+  double worst = 0.0;
+  std::vector<cv::Mat> channels;
+  cv::split(error, channels);
+  for (const cv::Mat& c : channels) {
+    double channel_worst = 0.0;
+    cv::minMaxLoc(c, nullptr, &channel_worst, nullptr, nullptr, seen);
+    worst = std::max(worst, channel_worst);
+  }
+  EXPECT_LE(worst, 0.0);  // every pixel she left: exactly the room
+  // The filled spot is a guess from around it, not her colour.
+  const cv::Vec3b filled = plate.image.at<cv::Vec3b>(50, 100);
+  EXPECT_LT(filled[2], 200);
+}
+
+TEST(RoomPlate, RefusesTooFewFramesAndMismatchedInput) {
+  RoomPlateBuilder builder;
+  const cv::Mat frame(40, 60, CV_8UC3, cv::Scalar::all(100)), mask(40, 60, CV_8U, cv::Scalar(0));
+  builder.add(frame, mask);
+  EXPECT_FALSE(builder.ready());
+  EXPECT_THROW(builder.build(), InputError);
+  EXPECT_THROW(builder.add(cv::Mat(41, 60, CV_8UC3), cv::Mat(41, 60, CV_8U)), InputError);
+  EXPECT_THROW(builder.add(frame, cv::Mat(40, 61, CV_8U)), InputError);
+  EXPECT_THROW(builder.add(cv::Mat(40, 60, CV_8UC1), mask), InputError);
 }
 
 }  // namespace

@@ -2,8 +2,11 @@
 written to a video (plain Python around a headless Blender; no bpy here).
 
 Blender renders the person alone (transparent film); the background is laid in here:
-a plain colour, an image, or the source video's own frames - the plate, which only the
-source camera sees (any other camera would need the scene behind the person in 3D).
+a plain colour, an image, the source video's own frames - the plate - or the room without
+the person (the take's room plate, made by the texture stage). The last two are seen only
+from the source camera (any other camera would need the scene behind the person in 3D);
+the room is the one to re-film an edited or retargeted motion into, where the plate would
+still show the original person.
 """
 import json
 import os
@@ -44,6 +47,8 @@ def render(native, take, output, view, background="color", colour="grey", image=
     if background == "plate" and not view.get("source"):
         raise ValueError("the source plate is only seen from the source camera; use --background color or image "
                          "for a new viewpoint (or render the source view)")
+    if background == "room":
+        image = room_plate(manifest, take, view)
     if background == "image" and not (image and os.path.isfile(image)):
         raise ValueError(f"background image '{image}' not found")
     fill = parse_colour(colour) if background == "color" else None
@@ -74,11 +79,29 @@ def render(native, take, output, view, background="color", colour="grey", image=
         shutil.rmtree(work, ignore_errors=True)
 
 
+def room_plate(manifest, take, view):
+    """The take's room without the person (room_plate.png) for the source view, or ValueError saying why not."""
+    if not view.get("source"):
+        raise ValueError("the room plate is the source camera's view of the room; use --background color or image "
+                         "for a new viewpoint (or render the source view)")
+    record = manifest.get("room")
+    if not record:
+        raise ValueError("this take has no room plate (it was textured before kagemusha made one, or too few of its "
+                         "frames have a mask); run ./kagemusha texture on it, or use --background plate, color or image")
+    path = os.path.join(take, record["plate"])
+    if not os.path.isfile(path):
+        raise ValueError(f"the take's room plate {path} is missing; run ./kagemusha texture on the take again")
+    return path
+
+
 def _encode(native, manifest, work, summary, output, background, fill, image):
     width, height = summary["size"]
     backdrop = None
-    if background == "image":
-        backdrop = cv2.resize(cv2.imread(image), (width, height), interpolation=cv2.INTER_AREA)
+    if background in ("image", "room"):
+        backdrop = cv2.imread(image)
+        if backdrop is None:
+            raise ValueError(f"background image '{image}' cannot be read")
+        backdrop = cv2.resize(backdrop, (width, height), interpolation=cv2.INTER_AREA)
     reader = native.VideoReader(manifest["source"]["path"]) if background == "plate" else None
     handle, temporary = tempfile.mkstemp(suffix=".mp4", dir=os.path.dirname(os.path.abspath(output)))
     os.close(handle)

@@ -15,6 +15,7 @@
 #include "kagemusha/take/mesh_io.h"
 #include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/take_io.h"
+#include "kagemusha/texture/room_plate.h"
 #include "kagemusha/util/atomic_file.h"
 #include "kagemusha/util/errors.h"
 #include "kagemusha/util/timing.h"
@@ -88,6 +89,8 @@ class FrameViews {
   FrameView view_;
 };
 
+constexpr const char* kRoomPlateFile = "room_plate.png";
+
 // Where per-frame texture `index` lives in the take (the manifest names the pattern, printf style).
 constexpr const char* kFrameTexturePattern = "texture_frames/%06d.jpg";
 
@@ -146,7 +149,8 @@ int write_frame_textures(const TextureJobOptions& o, const Take& take, const std
 
 nlohmann::json TextureJobReport::to_json() const {
   return {{"frames_used", frames_used}, {"frame_textures", frame_textures}, {"seen_share", seen_share},
-          {"per_frame_surfaces", per_frame_surfaces}, {"seconds", seconds}};
+          {"per_frame_surfaces", per_frame_surfaces}, {"room_plate_frames", room_plate_frames},
+          {"room_never_free_share", room_never_free_share}, {"seconds", seconds}};
 }
 
 void write_texture_exr(const fs::path& path, const cv::Mat& bgr_linear) {
@@ -197,25 +201,31 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
     throw InputError("texture: the per-frame texture size must be 64 to 8192 texels");
   if (o.frame_jpeg_quality < 1 || o.frame_jpeg_quality > 100) throw InputError("texture: JPEG quality is 1 to 100");
 
+  if (o.room_plate && o.room_plate_frames < 1) throw InputError("texture: the room plate needs at least one frame");
+
   FrameViews views(take, o.take, shape, mesh);
   const bool robust = o.texture.robust_scale > 0;
   const double clip_span = o.frame_window > 0 ? 0.5 : 0.9;
-  auto gather = [&](TextureAccumulator& into, double from, double span, const std::string& what) {
+  // The room plate takes its frames from the first pass, which reads them anyway.
+  RoomPlateBuilder room;
+  const size_t room_step = o.room_plate ? std::max<size_t>(1, (use.size() + o.room_plate_frames - 1) / o.room_plate_frames) : 0;
+  auto gather = [&](TextureAccumulator& into, double from, double span, const std::string& what, bool offer_room) {
     for (size_t k = 0; k < use.size(); ++k) {
       const TakeFrame& f = take.frames[use[k]];
       report_progress(progress, from + span * static_cast<double>(k) / use.size(),
                       what + ", frame " + std::to_string(f.index));
       const FrameView& v = views.load(f);
       into.add_frame(v.positions, v.normals, v.image, v.mask, camera);
+      if (offer_room && room_step > 0 && k % room_step == 0 && !v.mask.empty()) room.add(v.image, v.mask);
     }
   };
-  gather(first_pass, 0.0, robust ? clip_span / 2 : clip_span, "texture");
+  gather(first_pass, 0.0, robust ? clip_span / 2 : clip_span, "texture", true);
   std::optional<TextureAccumulator> second_pass;
   if (robust) {
     // The same frames again, each sample weighed by its agreement with the first pass.
     second_pass.emplace(mesh, o.texture);
     second_pass->set_reference(first_pass.colour());
-    gather(*second_pass, clip_span / 2, clip_span / 2, "texture (robust pass)");
+    gather(*second_pass, clip_span / 2, clip_span / 2, "texture (robust pass)", false);
   }
   const TextureAccumulator& atlas = second_pass ? *second_pass : first_pass;
   const cv::Mat confidence = atlas.confidence(), charts = atlas.chart_mask();
@@ -250,6 +260,18 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   }
   take.body_model.value()["texture"] = texture;
 
+  // Too few frames with a mask (or all of them the same moment) give no room:
+  // the take then has none, and rendering over it says so.
+  std::optional<RoomPlate> plate;
+  take.room.reset();
+  if (room.ready()) {
+    plate = room.build();
+    rep.room_plate_frames = plate->frames;
+    rep.room_never_free_share = plate->never_free_share;
+    take.room = nlohmann::json{{"plate", kRoomPlateFile}, {"frames", plate->frames},
+                               {"never_free_share", plate->never_free_share}};
+  }
+
   // The per-frame textures go to a folder beside the target first (the stage's
   // record then holds their count and time) and move into the new take whole.
   const fs::path target = o.output_take.empty() ? o.take : o.output_take;
@@ -270,11 +292,13 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
                {{"size", o.texture.size}, {"stride", o.stride}, {"hold_out_every", o.hold_out_every},
                 {"min_facing", o.texture.min_facing}, {"robust_scale", o.texture.robust_scale},
                 {"sharpness_floor", o.texture.sharpness_floor}, {"frame_window", o.frame_window},
-                {"frame_texture_size", o.frame_texture_size}, {"frame_prior", o.frame_prior}},
+                {"frame_texture_size", o.frame_texture_size}, {"frame_prior", o.frame_prior},
+                {"room_plate", o.room_plate}, {"room_plate_frames", o.room_plate_frames}},
                rep.seconds, rep.to_json());
   report_progress(progress, 0.95, "writing the textures");
   // An earlier run's per-frame textures (perhaps of another range) are not carried over.
-  write_updated_take(o.take, target, take, {"texture_frames"}, [&](const fs::path& staging) {
+  write_updated_take(o.take, target, take, {"texture_frames", kRoomPlateFile}, [&](const fs::path& staging) {
+    if (plate) write_png(staging / kRoomPlateFile, plate->image);
     if (o.frame_window > 0) fs::rename(frames_dir / "texture_frames", staging / "texture_frames");
     write_texture_exr(staging / "texture.exr", linear);
     write_png(staging / "texture.png", preview);

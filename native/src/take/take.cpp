@@ -121,6 +121,19 @@ TakeStage stage_from_json(const JsonReader& node) {
   return s;
 }
 
+// The room plate's record (docs/take-format.md): its file inside the take,
+// the frames it was made from and the share of it that was never seen.
+json room_from_json(const JsonReader& node) {
+  if (!node.raw().is_object()) node.fail("expected an object");
+  const std::string plate = node.at("plate").string();
+  if (plate.empty() || plate.front() == '/' || plate.find("..") != std::string::npos)
+    node.at("plate").fail("must be a file name inside the take");
+  if (node.at("frames").integer() < 1) node.at("frames").fail("must be 1 or more");
+  const double share = node.at("never_free_share").number();
+  if (share < 0 || share > 1) node.at("never_free_share").fail("must be within 0..1");
+  return node.raw();
+}
+
 void check_frames(const Take& take, const JsonReader& frames_node) {
   if (take.frames.size() != static_cast<size_t>(take.frame_range.size()))
     frames_node.fail("holds " + std::to_string(take.frames.size()) + " frames but frame_range spans " +
@@ -154,7 +167,7 @@ json take_to_json(const Take& take) {
   for (const auto& f : take.frames) frames.push_back(frame_to_json(f));
   json stages = json::array();
   for (const auto& s : take.stages) stages.push_back(stage_to_json(s));
-  return {{"format", kTakeFormatName},
+  json out = {{"format", kTakeFormatName},
           {"format_version", take.format_version},
           {"software", {{"name", "kagemusha"}, {"version", take.software_version}}},
           {"created_utc", take.created_utc},
@@ -166,6 +179,8 @@ json take_to_json(const Take& take) {
           {"frames", frames},
           {"stages", stages},
           {"warnings", take.warnings}};
+  if (take.room) out["room"] = *take.room;
+  return out;
 }
 
 Take take_from_json(const json& manifest, const std::string& origin) {
@@ -203,6 +218,7 @@ Take take_from_json(const json& manifest, const std::string& origin) {
     }
     take.body_model = body.raw();
   }
+  if (root.has("room")) take.room = room_from_json(root.at("room"));
   const JsonReader frames = root.at("frames");
   for (size_t i = 0; i < frames.array_size(); ++i) take.frames.push_back(frame_from_json(frames.at(i)));
   check_frames(take, frames);

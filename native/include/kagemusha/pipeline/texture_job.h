@@ -30,6 +30,11 @@ struct TextureJobOptions {
   int frame_texture_size = 512;
   double frame_prior = 1.0;
   int frame_jpeg_quality = 90;
+  // The room without the person (texture/room_plate.h), from up to
+  // room_plate_frames of the frames used, spread over the clip: the source
+  // view's backdrop for re-filming an edited motion.
+  bool room_plate = true;
+  int room_plate_frames = 16;
 };
 
 struct TextureJobReport {
@@ -37,6 +42,8 @@ struct TextureJobReport {
   int frame_textures = 0;             // per-frame atlases written
   double seen_share = 0.0;            // chart texels seen in at least one frame
   bool per_frame_surfaces = false;    // gathered on each frame's own surface (surface_frames.kgsurf)
+  int room_plate_frames = 0;          // frames the room plate was made from (0: none made)
+  double room_never_free_share = 0.0; // share of the plate the person never left (inpainted)
   double seconds = 0.0;
   nlohmann::json to_json() const;
 };

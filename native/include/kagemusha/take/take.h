@@ -58,6 +58,7 @@ struct Take {
   double fps = 0.0;
   CameraModel camera;
   std::optional<nlohmann::json> body_model;  // part dimensions; schema in docs/take-format.md
+  std::optional<nlohmann::json> room;        // the room without the person (texture stage); optional field
   std::vector<TakeFrame> frames;
   std::vector<TakeStage> stages;
   std::vector<std::string> warnings;
