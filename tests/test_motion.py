@@ -164,6 +164,10 @@ def test_edit_errors_name_the_problem(person, tmp_path):
     assert not os.path.exists(out)
 
 
+def room_plate_file(take):
+    return json.load(open(os.path.join(take, "take.json")))["room"]["plate"]
+
+
 def test_derived_takes_render_and_refuse_a_plate_they_do_not_have(retargeted_walk, tmp_path):
     out, _, _ = retargeted_walk
     video = str(tmp_path / "walk.mp4")
@@ -173,6 +177,18 @@ def test_derived_takes_render_and_refuse_a_plate_they_do_not_have(retargeted_wal
     assert json.loads(result.stdout)["frames"] == 4 and os.path.getsize(video) > 1000
     plate = run("render", out, "-o", str(tmp_path / "p.mp4"), "--background", "plate", "-q")
     assert plate.returncode == 2 and "not filmed" in plate.stderr, plate.stderr
+    # Another person's motion, re-filmed from the source camera in this person's room.
+    import cv2
+
+    room = str(tmp_path / "room.mp4")
+    result = run("render", out, "-o", room, "--background", "room", "--engine", "workbench", "--scale", "0.5",
+                 "--frames", "0:1", "-q", timeout=900)
+    assert result.returncode == 0, result.stderr[-3000:]
+    frame = cv2.VideoCapture(room).read()[1].astype(float)
+    backdrop = cv2.imread(os.path.join(out, room_plate_file(out)))
+    backdrop = cv2.resize(backdrop, frame.shape[1::-1], interpolation=cv2.INTER_AREA).astype(float)
+    same = np.abs(frame - backdrop).max(axis=2) < 24
+    assert 0.5 < same.mean() < 0.995, same.mean()  # the room around, the double on it
 
 
 def test_motion_operators_in_blender(native, person, edited, retargeted_walk, blender_binary, tmp_path):

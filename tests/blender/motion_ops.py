@@ -101,11 +101,16 @@ errors = [worst_mm(bone_joints(armature, f), model_joints(retargeted, f))
           for f in range(0, len(retargeted["frames"]), 10)]
 print("retarget via Blender's importer vs headless: worst %.2f mm over %d frames" % (max(errors), len(errors)))
 assert max(errors) < 5.0, errors
-# --- a retargeted take imports as a double of its own, without a video behind the camera -------
+# --- a retargeted take imports as a double of its own, without a video behind the camera: ------
+# --- the room without the person is there instead -----------------------------------------------
 movie_clips = len(bpy.data.movieclips)
 settings.take_dir = retargeted_take
 assert bpy.ops.kagemusha.import_take() == {"FINISHED"}
-assert not camera.show_background_images and len(bpy.data.movieclips) == movie_clips
+assert len(bpy.data.movieclips) == movie_clips
+assert retargeted.get("room"), "the retargeted take carries its person's room"
+assert camera.show_background_images and camera.background_images[0].source == "IMAGE"
+assert os.path.samefile(bpy.path.abspath(camera.background_images[0].image.filepath),
+                        os.path.join(retargeted_take, retargeted["room"]["plate"]))
 armature = bpy.data.objects["KagemushaBody"]
 # --- physics: the operator runs the native simulation (blocking under -b) ----------------------
 settings.load_kg = 20.0

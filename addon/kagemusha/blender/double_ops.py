@@ -200,7 +200,7 @@ class KAGEMUSHA_OT_import_take(bpy.types.Operator):
             action, frames = build_action(armature, manifest)
             build_load(context, native, manifest)
             wm.progress_update(3)
-            build_source_camera(context, manifest)
+            build_source_camera(context, manifest, take)
         except (ValueError, native.Error) as exc:
             self.report({"ERROR"}, f"Kagemusha: {exc}")
             return {"CANCELLED"}

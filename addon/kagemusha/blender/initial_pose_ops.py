@@ -118,8 +118,10 @@ def set_camera(obj, lens, shift_x, shift_y, matrix):
     obj.matrix_world = Matrix(np.asarray(matrix).tolist())
 
 
-def build_source_camera(context, manifest):
-    """A Blender camera with the take camera's intrinsics and pose (distortion is left out)."""
+def build_source_camera(context, manifest, take=None):
+    """A Blender camera with the take camera's intrinsics and pose (distortion is left out), the source
+    video behind it - or, for a motion that was not filmed (retargeted, retimed), the take's room without
+    the person where it has one."""
     cam = manifest["camera"]
     width, height = cam["image_size"]
     data = bpy.data.cameras.get(CAMERA_NAME) or bpy.data.cameras.new(CAMERA_NAME)
@@ -140,6 +142,12 @@ def build_source_camera(context, manifest):
         bg.clip = clip
         # Clip frame 1 is source frame 0.
         bg.clip_user.frame_current = scene.frame_current + 1
+    elif take and manifest.get("room") and os.path.isfile(os.path.join(take, manifest["room"]["plate"])):
+        image = bpy.data.images.load(os.path.join(take, manifest["room"]["plate"]), check_existing=True)
+        data.show_background_images = True
+        bg = data.background_images[0] if data.background_images else data.background_images.new()
+        bg.source = "IMAGE"
+        bg.image = image
     else:
         data.show_background_images = False
     return obj
@@ -167,7 +175,7 @@ class KAGEMUSHA_OT_add_body_model(bpy.types.Operator):
             what = f"posed from the take ({record['pose'].get('source', 'unknown')})"
         else:
             what = "at rest: pose it over the video"
-        build_source_camera(context, manifest)
+        build_source_camera(context, manifest, take)
         self.report({"INFO"}, f"Kagemusha: body model for frame {scene.frame_current}, {what}")
         return {"FINISHED"}
 
