@@ -56,6 +56,42 @@ def test_calibration_loads_and_projects(native, shared_data):
         native.load_camera(calib, "no_such_camera")
 
 
+def test_the_renders_lens_warp_inverts_the_cameras_projection(native, shared_data):
+    """render's lens warp (views.lens_distortion_maps) for the real cam02 of the shared calibration: at the
+    pixel where the native projection (through the lens) puts a point, the warp reads the pinhole render
+    where a pinhole would put it - to a hundredth of a pixel, at full and at half size."""
+    import sys
+    import cv2
+
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "addon"))
+    from kagemusha.core import views
+
+    calib = shared_data / "calibration" / "pose2sim_single_opencv_pp_refined.json"
+    cam = native.load_camera(calib, "cam02")
+    record = {"image_size": [cam.width, cam.height], "K": cam.K.tolist(), "dist": np.ravel(cam.dist).tolist()}
+    rng = np.random.default_rng(3)
+    for scale in (1.0, 0.5):
+        width, height = int(round(cam.width * scale)), int(round(cam.height * scale))
+        map_x, map_y = views.lens_distortion_maps(record, width, height)
+        worst, moved = 0.0, 0.0
+        for _ in range(200):
+            direction = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.5, 0.5), 1.0])
+            X = cam.R.T @ (direction * rng.uniform(2.0, 6.0) - np.ravel(cam.t))
+            u, v = np.array(cam.project(X)) * scale + 0.5 * scale - 0.5  # pixel centres at integers
+            pinhole = cam.K @ direction
+            pu, pv = pinhole[:2] / pinhole[2] * scale + 0.5 * scale - 0.5
+            if not (1 <= u < width - 2 and 1 <= v < height - 2):
+                continue
+            read = [cv2.getRectSubPix(m, (1, 1), (float(u), float(v)))[0, 0] for m in (map_x, map_y)]
+            worst = max(worst, np.hypot(read[0] - pu, read[1] - pv))
+            moved = max(moved, np.hypot(u - pu, v - pv))
+        assert worst < 0.01 and moved > 2 * scale, (scale, worst, moved)
+    no_lens = dict(record, dist=[0.0] * 5)
+    assert views.lens_distortion_maps(no_lens, 100, 100) is None
+    with pytest.raises(ValueError, match="five-coefficient"):
+        views.lens_distortion_maps(dict(record, dist=[0.1, 0, 0, 0, 0, 0.2, 0, 0]), 100, 100)
+
+
 def test_silhouettes_on_real_footage_make_a_valid_take(native, shared_data, tmp_path):
     video = shared_data / "videos" / "sports2d_demo3_run_side.mp4"
     seen = []

@@ -483,3 +483,49 @@ def test_the_room_without_the_person_is_the_empty_room(native, captured, clip, t
     refused = run("render", bare, "-o", str(tmp_path / "no.mp4"), "--background", "room", "-q")
     assert refused.returncode == 2 and "no room plate" in refused.stderr
     assert not (tmp_path / "no.mp4").exists()
+
+
+def test_renders_go_through_the_cameras_lens(native, captured, tmp_path):
+    """Blender films through a pinhole; `render` bends its image as the camera's lens does (OpenCV's model,
+    as the whole pipeline projects). A copy of the take given a strong barrel lens, its camera turned 14
+    degrees so the person sits off-centre, where the lens bends most: the rendered person lands where the
+    native projection through that lens puts the double, and not where a pinhole would."""
+    import cv2
+
+    take, _ = captured
+    frame = 30
+
+    def variant(name, dist):
+        folder = tmp_path / name
+        shutil.copytree(take, folder)
+        manifest = json.load(open(folder / "take.json"))
+        turn = cv2.Rodrigues(np.array([0.0, np.radians(14.0), 0.0]))[0]  # about the camera's own centre
+        manifest["camera"]["R"] = (turn @ np.array(manifest["camera"]["R"])).tolist()
+        manifest["camera"]["t"] = (turn @ np.array(manifest["camera"]["t"]).ravel()).tolist()
+        manifest["camera"]["dist"] = dist
+        json.dump(manifest, open(folder / "take.json", "w"))
+        out = tmp_path / (name + ".mp4")
+        result = run("render", str(folder), "-o", str(out), "--engine", "workbench", "--background", "color",
+                     "--colour", "black", "--frames", "%d:%d" % (frame, frame + 1), "-q")
+        assert result.returncode == 0, result.stderr[-3000:]
+        assert json.loads(result.stdout)["lens_distortion"] == any(dist)
+        rendered = cv2.VideoCapture(str(out)).read()[1].max(axis=2) > 40
+        manifest = native.read_take(str(folder))
+        camera = native.Camera.default_guess(*manifest["camera"]["image_size"])
+        camera.K, camera.dist = np.array(manifest["camera"]["K"]), np.array(dist, float)
+        camera.R, camera.t = np.array(manifest["camera"]["R"]), np.array(manifest["camera"]["t"])
+        first, offsets = native.read_frame_surfaces(str(folder / "surface_frames.kgsurf"))
+        record = manifest["frames"][frame]
+        projected = native.render_mesh_mask(str(folder / "body_mesh.kgmesh"), manifest["body_model"], record["pose"],
+                                            camera, offsets=offsets[frame - first].tolist()) > 0
+        return rendered, projected
+
+    def iou(a, b):
+        return (a & b).sum() / max((a | b).sum(), 1)
+
+    bent, through_lens = variant("lens", [-0.5, 0.15, 0.002, -0.001, 0.0])
+    straight, pinhole = variant("pinhole", [0.0, 0.0, 0.0, 0.0, 0.0])
+    assert iou(pinhole, through_lens) < 0.88, iou(pinhole, through_lens)  # the lens moves the person visibly
+    assert iou(bent, through_lens) > 0.9 and iou(straight, pinhole) > 0.9, (iou(bent, through_lens),
+                                                                            iou(straight, pinhole))
+    assert iou(bent, through_lens) > iou(straight, through_lens) + 0.08  # measured 0.948 against 0.830

@@ -204,7 +204,7 @@ def cmd_render(args):
         summary = render.render(native, args.take, args.output, view, background=args.background,
                                 colour=args.colour, image=args.image, engine=args.engine, samples=args.samples,
                                 scale=args.scale, frames=frames, progress=ProgressLine(not args.quiet),
-                                frame_textures=not args.clip_texture)
+                                frame_textures=not args.clip_texture, lens=not args.pinhole)
     except (ValueError, RuntimeError) as exc:
         sys.stderr.write(f"kagemusha render: {exc}\n")
         return EXIT_BAD_INPUT
@@ -485,6 +485,8 @@ def build_parser():
     p.add_argument("--frames", metavar="A:B", help="source frames A..B-1 (default: every posed frame)")
     p.add_argument("--clip-texture", action="store_true",
                    help="the whole clip's atlas on every frame, not the take's per-frame textures")
+    p.add_argument("--pinhole", action="store_true",
+                   help="leave the real camera's lens distortion out (Blender's pinhole image as it is)")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(run=cmd_render)
 

@@ -86,6 +86,15 @@ node = bpy.data.materials["KagemushaSkin"].node_tree.nodes["KagemushaAtlas"]
 assert node.image.source == "SEQUENCE", node.image.source
 scene = bpy.context.scene
 scene.camera = bpy.data.objects["KagemushaSourceCamera"]
+# The source video's clip carries the camera's lens (Blender cameras have none): focal length and
+# principal point in the clip's pixels (origin bottom-left), Brown model.
+lens = scene.camera.data.background_images[0].clip.tracking.camera
+K = np.array(manifest["camera"]["K"])
+principal = lens.principal_point_pixels if hasattr(lens, "principal_point_pixels") else lens.principal
+assert abs(lens.focal_length_pixels - K[0, 0]) < 1e-3 and lens.distortion_model == "BROWN"
+assert abs(principal[0] - (K[0, 2] + 0.5)) < 1e-3
+assert abs(principal[1] - (manifest["camera"]["image_size"][1] - K[1, 2] - 0.5)) < 1e-3
+assert abs(lens.brown_k1 - manifest["camera"]["dist"][0]) < 1e-6
 scene.render.engine = "BLENDER_WORKBENCH"
 scene.display.shading.light = "FLAT"
 scene.display.shading.color_type = "TEXTURE"

@@ -118,6 +118,31 @@ def set_camera(obj, lens, shift_x, shift_y, matrix):
     obj.matrix_world = Matrix(np.asarray(matrix).tolist())
 
 
+def lens_on_clip(clip, cam):
+    """Blender's cameras have no lens distortion; a movie clip can carry one (its tracking camera), which
+    the clip editor and the compositor's Movie Distortion node use. So the source video's clip gets the
+    take camera's focal length, principal point and OpenCV lens as Blender's Brown model."""
+    width, height = cam["image_size"]
+    K = np.array(cam["K"], float)
+    k1, k2, p1, p2, k3 = (list(np.ravel(cam.get("dist") or [])) + [0.0] * 5)[:5]
+    lens = clip.tracking.camera
+    lens.sensor_width = views.SENSOR_WIDTH_MM
+    lens.units = "PIXELS"
+    lens.focal_length_pixels = K[0, 0]
+    lens.pixel_aspect = K[1, 1] / K[0, 0]
+    # Blender's clip pixels have their origin at the bottom-left corner, OpenCV's pixel centres at integers
+    # from the top-left.
+    centre = (K[0, 2] + 0.5, height - (K[1, 2] + 0.5))
+    if hasattr(lens, "principal_point_pixels"):  # Blender 3.5 and later
+        lens.principal_point_pixels = centre
+    else:
+        lens.principal = centre
+    lens.distortion_model = "BROWN"
+    lens.brown_k1, lens.brown_k2, lens.brown_k3, lens.brown_k4 = k1, k2, k3, 0.0
+    # libmv's p1 multiplies x's (r^2 + 2x^2), where OpenCV has p2; with y pointing up, OpenCV's p1 changes sign.
+    lens.brown_p1, lens.brown_p2 = p2, -p1
+
+
 def build_source_camera(context, manifest, take=None):
     """A Blender camera with the take camera's intrinsics and pose (distortion is left out), the source
     video behind it - or, for a motion that was not filmed (retargeted, retimed), the take's room without
@@ -140,6 +165,7 @@ def build_source_camera(context, manifest, take=None):
         bg = data.background_images[0] if data.background_images else data.background_images.new()
         bg.source = "MOVIE_CLIP"
         bg.clip = clip
+        lens_on_clip(clip, cam)
         # Clip frame 1 is source frame 0.
         bg.clip_user.frame_current = scene.frame_current + 1
     elif take and manifest.get("room") and os.path.isfile(os.path.join(take, manifest["room"]["plate"])):

@@ -17,7 +17,7 @@ import tempfile
 import cv2
 import numpy as np
 
-from . import motion_takes
+from . import motion_takes, views
 
 ADDON_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SCRIPT = os.path.join(ADDON_ROOT, "kagemusha", "blender", "render_script.py")
@@ -36,10 +36,11 @@ def parse_colour(text):
 
 
 def render(native, take, output, view, background="color", colour="grey", image=None, engine="eevee", samples=32,
-           scale=1.0, frames=None, blender="blender", progress=None, frame_textures=True):
+           scale=1.0, frames=None, blender="blender", progress=None, frame_textures=True, lens=True):
     """Render; returns a summary dict. `view`: {"source": True} or {"orbit", "elevation", "distance"} or
     {"calibration", "camera"}. `frame_textures`: the take's per-frame textures where it has them (else the
-    whole clip's atlas). Raises ValueError for choices that cannot work."""
+    whole clip's atlas). `lens`: a real camera's lens distortion applied (else Blender's pinhole image).
+    Raises ValueError for choices that cannot work."""
     manifest = native.read_take(take)
     if background == "plate" and not motion_takes.frames_follow_video(manifest):
         raise ValueError("this take's motion was not filmed (it comes from %s): it has no plate; use --background "
@@ -72,7 +73,12 @@ def render(native, take, output, view, background="color", colour="grey", image=
             raise ValueError(f"{take}: no posed frame in {first}..{last} to render")
         if progress:
             progress(0.8, "compositing and encoding")
-        _encode(native, manifest, work, summary, output, background, fill, image)
+        # Blender films through a pinhole; the real camera's lens bends the image a little (a few pixels
+        # at the edges of a 1080p frame), so the render is warped the same way before it meets the plate.
+        camera = real_camera_of_view(native, manifest, view) if lens else None
+        maps = views.lens_distortion_maps(camera, *summary["size"]) if camera else None
+        summary["lens_distortion"] = maps is not None
+        _encode(native, manifest, work, summary, output, background, fill, image, maps)
         summary["output"] = os.path.abspath(output)
         return summary
     finally:
@@ -94,7 +100,20 @@ def room_plate(manifest, take, view):
     return path
 
 
-def _encode(native, manifest, work, summary, output, background, fill, image):
+def real_camera_of_view(native, manifest, view):
+    """The real camera a view films from (the source camera, a calibration camera), whose lens the render gets,
+    or None for a virtual orbit camera."""
+    if view.get("source"):
+        return manifest["camera"]
+    if view.get("calibration"):
+        c = next(c for c in native.read_calibration(view["calibration"]) if c.name == view["camera"])
+        return {"image_size": [c.width, c.height], "K": np.array(c.K).tolist(), "dist": np.array(c.dist).ravel().tolist()}
+    return None
+
+
+def _encode(native, manifest, work, summary, output, background, fill, image, maps=None):
+    """Composite every rendered frame (warped by `maps`, lens_distortion_maps, when given) over the
+    background and write the video atomically."""
     width, height = summary["size"]
     backdrop = None
     if background in ("image", "room"):
@@ -117,7 +136,12 @@ def _encode(native, manifest, work, summary, output, background, fill, image):
             else:
                 base = np.full((height, width, 3), fill, np.uint8)
             alpha = rgba[..., 3:4].astype(np.float32) / 255.0
-            writer.write((base * (1 - alpha) + rgba[..., :3] * alpha).astype(np.uint8))
+            person = rgba[..., :3] * alpha  # premultiplied, so the warp blends the rim with nothing
+            if maps is not None:
+                warped = cv2.remap(np.dstack([person, alpha]), maps[0], maps[1], cv2.INTER_LINEAR,
+                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                person, alpha = warped[..., :3], warped[..., 3:4]
+            writer.write(np.clip(base * (1 - alpha) + person + 0.5, 0, 255).astype(np.uint8))
         writer.release()
         os.chmod(temporary, 0o666 & ~_umask())   # mkstemp makes it private; a video is for everyone
         os.replace(temporary, output)

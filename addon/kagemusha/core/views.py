@@ -63,3 +63,32 @@ def person_centre(manifest):
     if not roots:
         raise ValueError("the take has no posed frames")
     return world @ np.mean(np.array(roots, float), axis=0)
+
+
+def lens_distortion_maps(camera, width, height, iterations=20):
+    """What the camera's lens does to a pinhole render: (map_x, map_y), float32 width x height, for
+    cv2.remap - for every pixel of the lens's image at width x height, where the pinhole render of the same
+    camera (Blender's: no distortion) has it. None for a camera without distortion. `camera`: a take or
+    calibration camera dict (image_size, K, dist in OpenCV's order k1 k2 p1 p2 k3)."""
+    given = np.asarray(camera.get("dist") or [], float).ravel()
+    if given.size > 5 and np.any(given[5:]):
+        raise ValueError("only OpenCV's five-coefficient lens model (k1 k2 p1 p2 k3) can be rendered; the camera "
+                         "has %d coefficients" % given.size)
+    k1, k2, p1, p2, k3 = np.concatenate([given[:5], np.zeros(max(0, 5 - given.size))])
+    if not any((k1, k2, p1, p2, k3)):
+        return None
+    K = np.array(camera["K"], float)
+    s = width / camera["image_size"][0]
+    fx, fy = K[0, 0] * s, K[1, 1] * s
+    cx, cy = (K[0, 2] + 0.5) * s - 0.5, (K[1, 2] + 0.5) * s - 0.5  # pixel centres at integers
+    ys, xs = np.mgrid[0:height, 0:width].astype(float)
+    xd, yd = (xs - cx) / fx, (ys - cy) / fy
+    x, y = xd.copy(), yd.copy()
+    # The lens maps the undistorted point to the distorted one; inverted by fixed-point iteration (as
+    # OpenCV's undistortPoints does), which converges for any lens a calibration would accept.
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        x = (xd - (2 * p1 * x * y + p2 * (r2 + 2 * x * x))) / radial
+        y = (yd - (p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)) / radial
+    return (x * fx + cx).astype(np.float32), (y * fy + cy).astype(np.float32)
