@@ -50,8 +50,8 @@ endif
 	$(PYTHON) bench/init_overlays $(DEMO_DIR)/take -o $(DEMO_DIR)/poses.png
 	./kagemusha render $(DEMO_DIR)/take -o $(DEMO_DIR)/new_view.mp4 --orbit 60 --elevation 10 --scale 0.5
 	./kagemusha edit $(DEMO_DIR)/take --edits docs/examples/left_hand_forward.json -o $(DEMO_DIR)/edited
-	./kagemusha render $(DEMO_DIR)/edited -o $(DEMO_DIR)/edited_view.mp4 --orbit 90 --elevation 10 --scale 0.5
-	@echo "demo: contact sheet at $(DEMO_DIR)/take/contact_sheet.png, tracked poses at $(DEMO_DIR)/poses.png, joints at $(DEMO_DIR)/joints3d.json, the double from a new viewpoint at $(DEMO_DIR)/new_view.mp4, the same with the left hand forward at $(DEMO_DIR)/edited_view.mp4"
+	./kagemusha render $(DEMO_DIR)/edited -o $(DEMO_DIR)/edited_view.mp4 --background room --scale 0.5
+	@echo "demo: contact sheet at $(DEMO_DIR)/take/contact_sheet.png, tracked poses at $(DEMO_DIR)/poses.png, joints at $(DEMO_DIR)/joints3d.json, the double from a new viewpoint at $(DEMO_DIR)/new_view.mp4, the same with the left hand forward, filmed from the source camera in the room without the original person, at $(DEMO_DIR)/edited_view.mp4"
 
 clean:
 	rm -rf $(BUILD)

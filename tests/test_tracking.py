@@ -529,3 +529,30 @@ def test_renders_go_through_the_cameras_lens(native, captured, tmp_path):
     assert iou(bent, through_lens) > 0.9 and iou(straight, pinhole) > 0.9, (iou(bent, through_lens),
                                                                             iou(straight, pinhole))
     assert iou(bent, through_lens) > iou(straight, through_lens) + 0.08  # measured 0.948 against 0.830
+
+
+def test_eevee_and_cycles_show_the_texture_as_filmed(native, captured, clip, tmp_path):
+    """The atlas holds the light the person was filmed in: rendered from the source camera with EEVEE and
+    with Cycles the double shows the person's colours as filmed (in the mask, to within what Workbench's
+    unlit atlas shows), not darkened or washed out by the render's own lighting."""
+    import cv2
+
+    take, _ = captured
+    manifest = native.read_take(take)
+    frame = 30
+    video = cv2.VideoCapture(os.path.join(clip, "cam1.mp4"))
+    video.set(cv2.CAP_PROP_POS_FRAMES, frame)
+    real = video.read()[1].astype(float)
+    person = native.read_mask(os.path.join(take, manifest["frames"][frame]["mask"])) > 0
+    scores = {}
+    for engine in ("workbench", "eevee", "cycles"):
+        out = tmp_path / (engine + ".mp4")
+        result = run("render", take, "-o", str(out), "--engine", engine, "--samples", "16", "--background", "room",
+                     "--frames", "%d:%d" % (frame, frame + 1), "-q")
+        assert result.returncode == 0, result.stderr[-3000:]
+        rendered = cv2.VideoCapture(str(out)).read()[1].astype(float)
+        scores[engine] = 10 * np.log10(255.0 ** 2 / ((rendered - real)[person] ** 2).mean())
+        # Neither darker nor paler overall than the person.
+        assert abs(rendered[person].mean() - real[person].mean()) < 20, (engine, rendered[person].mean(),
+                                                                          real[person].mean())
+    assert scores["eevee"] > scores["workbench"] - 1.5 and scores["cycles"] > scores["workbench"] - 2.0, scores

@@ -90,6 +90,10 @@ def _skin_material(texture_path=None, frame_textures=None):
         node.interpolation = "Linear"
         material.node_tree.links.new(node.outputs["Color"], bsdf.inputs["Base Color"])
         bsdf.inputs["Roughness"].default_value = 0.8
+        # The atlas holds the skin's and clothes' own sheen as filmed: no second, white, highlight on it.
+        specular = bsdf.inputs.get("Specular") or bsdf.inputs.get("Specular IOR Level")  # 3.x / 4.x
+        if specular is not None:
+            specular.default_value = 0.0
     return material
 
 

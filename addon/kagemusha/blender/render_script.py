@@ -57,12 +57,14 @@ scene.view_settings.view_transform = "Standard"
 scene.render.resolution_percentage = int(round(100 * settings["scale"]))
 scene.render.image_settings.file_format = "PNG"
 scene.render.image_settings.color_mode = "RGBA"
-sun = bpy.data.objects.new("KagemushaSun", bpy.data.lights.new("KagemushaSun", "SUN"))
-scene.collection.objects.link(sun)
-sun.rotation_euler = (0.7, 0.0, 0.5)
-sun.data.energy = 3.0
+# The atlas already holds the light the person was filmed in, so the double is lit evenly - a white
+# world and no lamp: a diffuse surface under it shows its texture as captured, darkened only where
+# the body shades itself (Cycles), instead of the scene's light counted twice.
 scene.world = scene.world or bpy.data.worlds.new("KagemushaWorld")
-scene.world.color = (0.35, 0.35, 0.35)
+scene.world.use_nodes = True
+background = next(n for n in scene.world.node_tree.nodes if n.type == "BACKGROUND")
+background.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+background.inputs["Strength"].default_value = 1.0
 
 frames = [f["index"] for f in manifest["frames"] if f.get("pose")]
 frames = [f for f in frames if settings["first"] <= f <= settings["last"]]
