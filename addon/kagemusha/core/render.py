@@ -106,7 +106,9 @@ def real_camera_of_view(native, manifest, view):
     if view.get("source"):
         return manifest["camera"]
     if view.get("calibration"):
-        c = next(c for c in native.read_calibration(view["calibration"]) if c.name == view["camera"])
+        c = next((c for c in native.read_calibration(view["calibration"]) if c.name == view["camera"]), None)
+        if c is None:
+            raise ValueError(f"camera '{view['camera']}' is not in {view['calibration']}")
         return {"image_size": [c.width, c.height], "K": np.array(c.K).tolist(), "dist": np.array(c.dist).ravel().tolist()}
     return None
 

@@ -1,5 +1,6 @@
 #include "kagemusha/pipeline/texture_job.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <deque>
@@ -90,6 +91,8 @@ class FrameViews {
 };
 
 constexpr const char* kRoomPlateFile = "room_plate.png";
+constexpr double kGuessedRoomWarning = 0.1;  // share of the room plate never seen that earns a warning
+const std::string kRoomWarningPrefix = "texture: the person covers ";  // (a re-run replaces its own)
 
 // Where per-frame texture `index` lives in the take (the manifest names the pattern, printf style).
 constexpr const char* kFrameTexturePattern = "texture_frames/%06d.jpg";
@@ -260,14 +263,20 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   }
   take.body_model.value()["texture"] = texture;
 
-  // Too few frames with a mask (or all of them the same moment) give no room:
-  // the take then has none, and rendering over it says so.
+  // Too few frames with a mask give no room: the take then has none, and
+  // rendering over it says so.
   std::optional<RoomPlate> plate;
   take.room.reset();
+  take.warnings.erase(std::remove_if(take.warnings.begin(), take.warnings.end(),
+                                     [](const std::string& w) { return w.rfind(kRoomWarningPrefix, 0) == 0; }),
+                      take.warnings.end());
   if (room.ready()) {
     plate = room.build();
     rep.room_plate_frames = plate->frames;
     rep.room_never_free_share = plate->never_free_share;
+    if (plate->never_free_share > kGuessedRoomWarning)
+      take.warnings.push_back(kRoomWarningPrefix + std::to_string(std::lround(100 * plate->never_free_share)) +
+                              " % of the room in every frame used; that part of the room plate is guessed");
     take.room = nlohmann::json{{"plate", kRoomPlateFile}, {"frames", plate->frames},
                                {"never_free_share", plate->never_free_share}};
   }
