@@ -91,6 +91,7 @@ class FrameViews {
 };
 
 constexpr const char* kRoomPlateFile = "room_plate.png";
+constexpr double kRoomPlateBytes = 256e6;   // memory the room plate's frames may hold
 constexpr double kGuessedRoomWarning = 0.1;  // share of the room plate never seen that earns a warning
 const std::string kRoomWarningPrefix = "texture: the person covers ";  // (a re-run replaces its own)
 
@@ -210,8 +211,12 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   const bool robust = o.texture.robust_scale > 0;
   const double clip_span = o.frame_window > 0 ? 0.5 : 0.9;
   // The room plate takes its frames from the first pass, which reads them anyway.
+  // It holds its frames until the end: at most ~256 MB of them (16 at 1080p, 7 at 4K, never fewer than 5).
   RoomPlateBuilder room;
-  const size_t room_step = o.room_plate ? std::max<size_t>(1, (use.size() + o.room_plate_frames - 1) / o.room_plate_frames) : 0;
+  const double frame_bytes = 4.0 * take.camera.width * take.camera.height;  // BGR + mask
+  const size_t room_frames = static_cast<size_t>(std::clamp(static_cast<int>(kRoomPlateBytes / frame_bytes),
+                                                            std::min(5, o.room_plate_frames), o.room_plate_frames));
+  const size_t room_step = o.room_plate ? std::max<size_t>(1, (use.size() + room_frames - 1) / room_frames) : 0;
   auto gather = [&](TextureAccumulator& into, double from, double span, const std::string& what, bool offer_room) {
     for (size_t k = 0; k < use.size(); ++k) {
       const TakeFrame& f = take.frames[use[k]];

@@ -31,8 +31,9 @@ struct TextureJobOptions {
   double frame_prior = 1.0;
   int frame_jpeg_quality = 90;
   // The room without the person (texture/room_plate.h), from up to
-  // room_plate_frames of the frames used, spread over the clip: the source
-  // view's backdrop for re-filming an edited motion.
+  // room_plate_frames of the frames used, spread over the clip (fewer for
+  // frames above 1080p: they are held until the end, ~256 MB at most): the
+  // source view's backdrop for re-filming an edited motion.
   bool room_plate = true;
   int room_plate_frames = 16;
 };
