@@ -122,6 +122,17 @@ next_file = render_pixels(os.path.join(take, frames["pattern"] % (frame + 1)))
 assert np.abs(shown - this_file).max() < 1e-6, np.abs(shown - this_file).max()
 assert np.abs(shown - next_file).max() > 1e-3
 
+# Behind the Camera: Room puts the take's room plate behind the source camera instead of the video.
+bpy.context.scene.kagemusha.camera_backdrop = "ROOM"
+assert bpy.ops.kagemusha.import_take() == {"FINISHED"}
+backdrop = bpy.data.objects["KagemushaSourceCamera"].data.background_images[0]
+assert backdrop.source == "IMAGE" and os.path.samefile(bpy.path.abspath(backdrop.image.filepath),
+                                                        os.path.join(take, manifest["room"]["plate"]))
+bpy.context.scene.kagemusha.camera_backdrop = "VIDEO"
+assert bpy.ops.kagemusha.import_take() == {"FINISHED"}
+backdrop = bpy.data.objects["KagemushaSourceCamera"].data.background_images[0]
+assert backdrop.source == "MOVIE_CLIP" and backdrop.clip is not None
+
 # One undo step takes the whole import back.
 bpy.ops.ed.undo_push(message="after import")
 print("IMPORT OK")

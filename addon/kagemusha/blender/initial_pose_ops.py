@@ -143,10 +143,16 @@ def lens_on_clip(clip, cam):
     lens.brown_p1, lens.brown_p2 = p2, -p1
 
 
+def _room_plate_path(take, manifest):
+    record = manifest.get("room")
+    path = os.path.join(take, record["plate"]) if take and record else None
+    return path if path and os.path.isfile(path) else None
+
+
 def build_source_camera(context, manifest, take=None):
-    """A Blender camera with the take camera's intrinsics and pose (distortion is left out), the source
-    video behind it - or, for a motion that was not filmed (retargeted, retimed), the take's room without
-    the person where it has one."""
+    """A Blender camera with the take camera's intrinsics and pose (its lens goes on the video's clip), the source
+    video behind it - or the take's room without the person, where it has one, when the scene asks for it
+    (Behind the Camera: Room) or the motion was not filmed (retargeted, retimed)."""
     cam = manifest["camera"]
     width, height = cam["image_size"]
     data = bpy.data.cameras.get(CAMERA_NAME) or bpy.data.cameras.new(CAMERA_NAME)
@@ -158,8 +164,10 @@ def build_source_camera(context, manifest, take=None):
     scene.render.resolution_x, scene.render.resolution_y = width, height
     scene.camera = obj
     video = manifest["source"]["path"]
+    room = _room_plate_path(take, manifest)
+    wants_room = getattr(scene.kagemusha, "camera_backdrop", "VIDEO") == "ROOM" and room
     # A retargeted or retimed take was not filmed: its source is a BVH or another take, no plate.
-    if os.path.isfile(video) and motion_takes.frames_follow_video(manifest):
+    if os.path.isfile(video) and motion_takes.frames_follow_video(manifest) and not wants_room:
         clip = bpy.data.movieclips.load(video, check_existing=True)
         data.show_background_images = True
         bg = data.background_images[0] if data.background_images else data.background_images.new()
@@ -168,8 +176,8 @@ def build_source_camera(context, manifest, take=None):
         lens_on_clip(clip, cam)
         # Clip frame 1 is source frame 0.
         bg.clip_user.frame_current = scene.frame_current + 1
-    elif take and manifest.get("room") and os.path.isfile(os.path.join(take, manifest["room"]["plate"])):
-        image = bpy.data.images.load(os.path.join(take, manifest["room"]["plate"]), check_existing=True)
+    elif room:
+        image = bpy.data.images.load(room, check_existing=True)
         data.show_background_images = True
         bg = data.background_images[0] if data.background_images else data.background_images.new()
         bg.source = "IMAGE"

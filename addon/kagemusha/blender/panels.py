@@ -69,6 +69,7 @@ class KAGEMUSHA_PT_capture(_NeedsNative, bpy.types.Panel):
         row = layout.row(align=True)
         row.prop(settings, "use_frame_textures")
         row.prop(settings, "use_frame_surfaces")
+        layout.prop(settings, "camera_backdrop")
         layout.operator("kagemusha.import_take", icon="OUTLINER_OB_ARMATURE")
         layout.operator("kagemusha.add_view_camera", icon="VIEW_CAMERA")
 

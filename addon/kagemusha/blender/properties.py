@@ -70,6 +70,12 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
         name="Per-Frame Texture", description="Import the take's texture of every frame (gathered from the frames "
         "around it: the folds and shading of the moment) as an image sequence; off: the whole clip's atlas",
         default=True)
+    camera_backdrop: bpy.props.EnumProperty(
+        name="Behind the Camera", description="What the source camera shows behind the double",
+        items=[("VIDEO", "Video", "The source video (its movie clip, with the camera's lens)"),
+               ("ROOM", "Room", "The room without the person (the take's room plate): for an edited motion, "
+                "where the video would still show the original person")],
+        default="VIDEO")
 
     # Motion: edits
     edit_file: bpy.props.StringProperty(
