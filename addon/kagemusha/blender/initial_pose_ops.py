@@ -144,6 +144,7 @@ def lens_on_clip(clip, cam):
 
 
 def _room_plate_path(take, manifest):
+    """The take's room plate file, or None where it has none (or its file is gone)."""
     record = manifest.get("room")
     path = os.path.join(take, record["plate"]) if take and record else None
     return path if path and os.path.isfile(path) else None
