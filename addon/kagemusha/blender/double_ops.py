@@ -227,12 +227,7 @@ def add_view_camera(context, native, manifest, orbit=0.0, elevation=0.0, distanc
     cam = manifest["camera"]
     world = rig.blender_from_take_world(manifest)
     if calibration:
-        chosen = [c for c in native.read_calibration(calibration) if c.name == camera_name]
-        if not chosen:
-            raise ValueError(f"camera '{camera_name}' is not in {calibration}")
-        c = chosen[0]
-        cam = {"image_size": [c.width, c.height], "K": np.array(c.K).tolist(), "R": np.array(c.R).tolist(),
-               "t": np.array(c.t).tolist()}
+        cam = views.calibration_camera(native, calibration, camera_name)
         lens, shift_x, shift_y, matrix = views.opencv_camera_in_blender(cam, world)
     else:
         lens, _, _, source = views.opencv_camera_in_blender(cam, world)

@@ -14,7 +14,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Vector
 
-from ..core import motion_takes, native_loader, rig, views
+from ..core import double, motion_takes, native_loader, rig, views
 
 ARMATURE_NAME = "KagemushaBody"
 CAMERA_NAME = "KagemushaSourceCamera"
@@ -143,11 +143,12 @@ def lens_on_clip(clip, cam):
     lens.brown_p1, lens.brown_p2 = p2, -p1
 
 
-def _room_plate_path(take, manifest):
-    """The take's room plate file, or None where it has none (or its file is gone)."""
-    record = manifest.get("room")
-    path = os.path.join(take, record["plate"]) if take and record else None
-    return path if path and os.path.isfile(path) else None
+def _camera_backdrop(data, source):
+    """The camera's (first) background image, shown, of kind `source` ("MOVIE_CLIP" or "IMAGE")."""
+    data.show_background_images = True
+    bg = data.background_images[0] if data.background_images else data.background_images.new()
+    bg.source = source
+    return bg
 
 
 def build_source_camera(context, manifest, take=None):
@@ -165,24 +166,18 @@ def build_source_camera(context, manifest, take=None):
     scene.render.resolution_x, scene.render.resolution_y = width, height
     scene.camera = obj
     video = manifest["source"]["path"]
-    room = _room_plate_path(take, manifest)
+    room = double.room_plate_path(take, manifest) if take else None
     wants_room = getattr(scene.kagemusha, "camera_backdrop", "VIDEO") == "ROOM" and room
     # A retargeted or retimed take was not filmed: its source is a BVH or another take, no plate.
     if os.path.isfile(video) and motion_takes.frames_follow_video(manifest) and not wants_room:
         clip = bpy.data.movieclips.load(video, check_existing=True)
-        data.show_background_images = True
-        bg = data.background_images[0] if data.background_images else data.background_images.new()
-        bg.source = "MOVIE_CLIP"
+        bg = _camera_backdrop(data, "MOVIE_CLIP")
         bg.clip = clip
         lens_on_clip(clip, cam)
         # Clip frame 1 is source frame 0.
         bg.clip_user.frame_current = scene.frame_current + 1
     elif room:
-        image = bpy.data.images.load(room, check_existing=True)
-        data.show_background_images = True
-        bg = data.background_images[0] if data.background_images else data.background_images.new()
-        bg.source = "IMAGE"
-        bg.image = image
+        _camera_backdrop(data, "IMAGE").image = bpy.data.images.load(room, check_existing=True)
     else:
         data.show_background_images = False
     return obj

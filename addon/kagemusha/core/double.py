@@ -38,6 +38,16 @@ def texture_path(take_dir, manifest):
     return path if os.path.isfile(path) else None
 
 
+def room_plate_path(take_dir, manifest):
+    """The take's room without the person (room_plate.png, the texture stage's), or None where it has none
+    or its file is gone."""
+    record = manifest.get("room")
+    if not record:
+        return None
+    path = os.path.join(take_dir, record["plate"])
+    return path if os.path.isfile(path) else None
+
+
 def frame_textures(take_dir, manifest):
     """The take's per-frame textures (body_model.texture.frames: one sRGB JPEG atlas per source
     frame, gathered from the frames around it) as {"first_path", "first", "last"}, or None when the

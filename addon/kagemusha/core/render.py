@@ -17,7 +17,7 @@ import tempfile
 import cv2
 import numpy as np
 
-from . import motion_takes, views
+from . import double, motion_takes, views
 
 ADDON_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SCRIPT = os.path.join(ADDON_ROOT, "kagemusha", "blender", "render_script.py")
@@ -53,6 +53,8 @@ def render(native, take, output, view, background="color", colour="grey", image=
     if background == "image" and not (image and os.path.isfile(image)):
         raise ValueError(f"background image '{image}' not found")
     fill = parse_colour(colour) if background == "color" else None
+    # Before Blender starts: a calibration without the named camera is a clear error here.
+    camera = real_camera_of_view(native, manifest, view)
     first, last = frames if frames else (manifest["frame_range"]["begin"], manifest["frame_range"]["end"] - 1)
     work = tempfile.mkdtemp(prefix=".kagemusha-render-", dir=os.path.dirname(os.path.abspath(output)))
     try:
@@ -75,8 +77,7 @@ def render(native, take, output, view, background="color", colour="grey", image=
             progress(0.8, "compositing and encoding")
         # Blender films through a pinhole; the real camera's lens bends the image a little (a few pixels
         # at the edges of a 1080p frame), so the render is warped the same way before it meets the plate.
-        camera = real_camera_of_view(native, manifest, view) if lens else None
-        maps = views.lens_distortion_maps(camera, *summary["size"]) if camera else None
+        maps = views.lens_distortion_maps(camera, *summary["size"]) if camera and lens else None
         summary["lens_distortion"] = maps is not None
         _encode(native, manifest, work, summary, output, background, fill, image, maps)
         summary["output"] = os.path.abspath(output)
@@ -94,9 +95,10 @@ def room_plate(manifest, take, view):
     if not record:
         raise ValueError("this take has no room plate (it was textured before kagemusha made one, or too few of its "
                          "frames have a mask); run ./kagemusha texture on it, or use --background plate, color or image")
-    path = os.path.join(take, record["plate"])
-    if not os.path.isfile(path):
-        raise ValueError(f"the take's room plate {path} is missing; run ./kagemusha texture on the take again")
+    path = double.room_plate_path(take, manifest)
+    if path is None:
+        raise ValueError(f"the take's room plate {record['plate']} is missing; run ./kagemusha texture on the take "
+                         "again")
     return path
 
 
@@ -106,10 +108,7 @@ def real_camera_of_view(native, manifest, view):
     if view.get("source"):
         return manifest["camera"]
     if view.get("calibration"):
-        c = next((c for c in native.read_calibration(view["calibration"]) if c.name == view["camera"]), None)
-        if c is None:
-            raise ValueError(f"camera '{view['camera']}' is not in {view['calibration']}")
-        return {"image_size": [c.width, c.height], "K": np.array(c.K).tolist(), "dist": np.array(c.dist).ravel().tolist()}
+        return views.calibration_camera(native, view["calibration"], view["camera"])
     return None
 
 

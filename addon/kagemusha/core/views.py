@@ -26,6 +26,16 @@ def opencv_camera_in_blender(camera, world):
     return lens, shift_x, shift_y, matrix
 
 
+def calibration_camera(native, calibration, name):
+    """Camera `name` of a calibration JSON as a camera dict (image_size, K, dist, R, t); ValueError when the
+    file has no such camera."""
+    for c in native.read_calibration(calibration):
+        if c.name == name:
+            return {"image_size": [c.width, c.height], "K": np.array(c.K).tolist(),
+                    "dist": np.array(c.dist).ravel().tolist(), "R": np.array(c.R).tolist(), "t": np.array(c.t).tolist()}
+    raise ValueError(f"camera '{name}' is not in {calibration}")
+
+
 def look_at(eye, target, up=(0.0, 0.0, 1.0)):
     """Camera-to-world of a Blender camera at `eye` looking at `target`."""
     eye, target, up = (np.asarray(v, float) for v in (eye, target, up))

@@ -149,6 +149,18 @@ int write_frame_textures(const TextureJobOptions& o, const Take& take, const std
   return written;
 }
 
+// Every how many used frames the room plate takes one (0: no plate). It holds
+// them until the end: at most ~256 MB of them (16 at 1080p, 7 at 4K, never
+// fewer than 5 unless fewer are asked for).
+size_t room_plate_step(const TextureJobOptions& o, const CameraModel& camera, size_t used) {
+  if (!o.room_plate) return 0;
+  if (o.room_plate_frames < 1) throw InputError("texture: the room plate needs at least one frame");
+  const double frame_bytes = 4.0 * camera.width * camera.height;  // BGR + mask
+  const size_t frames = static_cast<size_t>(std::clamp(static_cast<int>(kRoomPlateBytes / frame_bytes),
+                                                       std::min(5, o.room_plate_frames), o.room_plate_frames));
+  return std::max<size_t>(1, (used + frames - 1) / frames);
+}
+
 }  // namespace
 
 nlohmann::json TextureJobReport::to_json() const {
@@ -205,18 +217,12 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
     throw InputError("texture: the per-frame texture size must be 64 to 8192 texels");
   if (o.frame_jpeg_quality < 1 || o.frame_jpeg_quality > 100) throw InputError("texture: JPEG quality is 1 to 100");
 
-  if (o.room_plate && o.room_plate_frames < 1) throw InputError("texture: the room plate needs at least one frame");
-
   FrameViews views(take, o.take, shape, mesh);
   const bool robust = o.texture.robust_scale > 0;
   const double clip_span = o.frame_window > 0 ? 0.5 : 0.9;
   // The room plate takes its frames from the first pass, which reads them anyway.
-  // It holds its frames until the end: at most ~256 MB of them (16 at 1080p, 7 at 4K, never fewer than 5).
   RoomPlateBuilder room;
-  const double frame_bytes = 4.0 * take.camera.width * take.camera.height;  // BGR + mask
-  const size_t room_frames = static_cast<size_t>(std::clamp(static_cast<int>(kRoomPlateBytes / frame_bytes),
-                                                            std::min(5, o.room_plate_frames), o.room_plate_frames));
-  const size_t room_step = o.room_plate ? std::max<size_t>(1, (use.size() + room_frames - 1) / room_frames) : 0;
+  const size_t room_step = room_plate_step(o, take.camera, use.size());
   auto gather = [&](TextureAccumulator& into, double from, double span, const std::string& what, bool offer_room) {
     for (size_t k = 0; k < use.size(); ++k) {
       const TakeFrame& f = take.frames[use[k]];
