@@ -106,14 +106,14 @@ def test_converter_reproduces_the_installed_model(native, keypoint_model, tmp_pa
     import cv2
     cache = os.path.join(os.path.expanduser("~"), ".cache", "kagemusha")
     cache = os.environ.get("KAGEMUSHA_CACHE", cache)
-    tflite = os.path.join(cache, "npm", "node_modules", "@mediapipe", "pose", "pose_landmark_full.tflite")
+    tflite = os.path.join(cache, "npm", "node_modules", "@mediapipe", "pose", "pose_landmark_heavy.tflite")
     require(os.path.isfile(tflite), "the npm package is not in the cache (%s)" % tflite)
     env = dict(os.environ, KAGEMUSHA_CACHE=str(tmp_path))
     result = subprocess.run([sys.executable, str(REPO / "tools" / "setup_keypoints.py"), "--tflite", tflite],
                             capture_output=True, text=True, env=env)
     assert result.returncode == 0, result.stderr
-    rebuilt = tmp_path / "models" / "blazepose_landmark_full.onnx"
-    info = json.load(open(tmp_path / "models" / "blazepose_landmark_full.json"))
+    rebuilt = tmp_path / "models" / "blazepose_landmark_heavy.onnx"
+    info = json.load(open(tmp_path / "models" / "blazepose_landmark_heavy.json"))
     assert info["sha256"] == native.sha256_file(str(rebuilt))
     x = np.random.default_rng(3).random((1, 3, 256, 256), dtype=np.float32)
     outputs = []

@@ -8,7 +8,10 @@ the converted model is ever committed.
 
 What it does:
   1. npm install --prefix <cache>/npm @mediapipe/pose@0.5.1675469404
-     (Apache-2.0; the package ships the network as pose_landmark_full.tflite).
+     (Apache-2.0; the package ships the landmark network in three sizes; kagemusha
+     converts the largest, pose_landmark_heavy.tflite: on the ground-truth clips its
+     3D guesses put the limbs 7-12 % nearer the truth than pose_landmark_full's,
+     docs/keypoints.md).
   2. Reads the TFLite flatbuffer (a small reader below, with the field indices
      of TensorFlow Lite's schema) and rewrites its graph as ONNX
      (python3-onnx) in NCHW: DEQUANTIZE of the fp16 weights folded into fp32
@@ -20,8 +23,8 @@ What it does:
      segmentation and heat-map heads are pruned.
   3. Loads the result with cv2.dnn.readNetFromONNX and checks it: a blank
      input has no person (presence < 0.01).
-  4. Writes <cache>/models/blazepose_landmark_full.onnx atomically, and
-     blazepose_landmark_full.json (provenance, licence, sha256).
+  4. Writes <cache>/models/blazepose_landmark_heavy.onnx atomically, and
+     blazepose_landmark_heavy.json (provenance, licence, sha256).
 
 cache = $KAGEMUSHA_CACHE or ~/.cache/kagemusha.
 Requires: npm, python3-onnx, python3-numpy, python3-opencv (Debian packages).
@@ -37,8 +40,8 @@ import tempfile
 
 PACKAGE = "@mediapipe/pose"
 VERSION = "0.5.1675469404"
-TFLITE = "pose_landmark_full.tflite"
-MODEL_BASENAME = "blazepose_landmark_full"
+TFLITE = "pose_landmark_heavy.tflite"
+MODEL_BASENAME = "blazepose_landmark_heavy"
 INPUT_SIZE = 256
 OUTPUTS = {"Identity": "landmarks", "Identity_4": "world_landmarks", "Identity_1": "presence"}
 
@@ -272,7 +275,7 @@ def atomic_write(path, data):
 def main(argv):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--force", action="store_true", help="rebuild even if the model is there")
-    parser.add_argument("--tflite", help="convert this pose_landmark_full.tflite instead of fetching it")
+    parser.add_argument("--tflite", help="convert this pose_landmark_*.tflite instead of fetching it")
     args = parser.parse_args(argv)
     models = os.path.join(cache_dir(), "models")
     target = os.path.join(models, MODEL_BASENAME + ".onnx")

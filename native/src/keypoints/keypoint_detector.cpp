@@ -70,7 +70,7 @@ BodyKeypoints KeypointDetector::detect(const cv::Mat& frame_bgr, const cv::Rect&
 }
 
 std::optional<fs::path> KeypointDetector::default_model() {
-  return installed_model("KAGEMUSHA_KEYPOINT_MODEL", "blazepose_landmark_full.onnx");
+  return installed_model("KAGEMUSHA_KEYPOINT_MODEL", "blazepose_landmark_heavy.onnx");
 }
 
 }  // namespace kagemusha

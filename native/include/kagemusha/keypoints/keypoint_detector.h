@@ -34,7 +34,7 @@ class KeypointDetector {
   BodyKeypoints detect(const cv::Mat& frame_bgr, const cv::Rect& person_box) const;
 
   // $KAGEMUSHA_KEYPOINT_MODEL (empty: none), else
-  // ${KAGEMUSHA_CACHE:-~/.cache/kagemusha}/models/blazepose_landmark_full.onnx, if it exists.
+  // ${KAGEMUSHA_CACHE:-~/.cache/kagemusha}/models/blazepose_landmark_heavy.onnx, if it exists.
   static std::optional<std::filesystem::path> default_model();
 
  private:
