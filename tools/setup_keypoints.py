@@ -10,7 +10,8 @@ What it does:
   1. npm install --prefix <cache>/npm @mediapipe/pose@0.5.1675469404
      (Apache-2.0; the package ships the landmark network in three sizes; kagemusha
      converts the largest, pose_landmark_heavy.tflite: on the ground-truth clips its
-     3D guesses put the limbs 7-12 % nearer the truth than pose_landmark_full's,
+     3D guesses, fitted onto the body model, are 6-10 % nearer the truth than
+     pose_landmark_full's,
      docs/keypoints.md).
   2. Reads the TFLite flatbuffer (a small reader below, with the field indices
      of TensorFlow Lite's schema) and rewrites its graph as ONNX
@@ -307,7 +308,7 @@ def main(argv):
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
-    info = {"model": os.path.basename(target), "source": "%s@%s/%s" % (PACKAGE, VERSION, TFLITE),
+    info = {"model": os.path.basename(target), "source": "%s@%s/%s" % (PACKAGE, VERSION, os.path.basename(tflite)),
             "licence": "Apache-2.0 (MediaPipe)", "sha256": hashlib.sha256(data).hexdigest(),
             "source_sha256": hashlib.sha256(open(tflite, "rb").read()).hexdigest(),
             "input": "1x3x256x256 RGB in 0..1, a square crop around the person",
