@@ -440,6 +440,44 @@ def test_render_from_a_new_viewpoint_and_the_source_plate(native, captured, tmp_
     assert not refused.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["orbit.mp4", "plate.mp4"]
 
 
+def test_render_writes_lossless_frames_into_a_folder(native, captured, tmp_path):
+    """`-o FOLDER/`: one PNG per frame named by its source frame, the same picture as the video without
+    the codec's loss; a folder with files in it or an unknown video type is refused before Blender runs,
+    and nothing half-written is left beside the output."""
+    import cv2
+
+    take, _ = captured
+    common = ("--background", "plate", "--engine", "workbench", "--frames", "20:22", "-q")
+    folder = tmp_path / "frames"
+    result = run("render", take, "-o", str(folder) + os.sep, *common)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert sorted(p.name for p in folder.iterdir()) == ["000020.png", "000021.png"]
+    video = tmp_path / "frames.mp4"
+    assert run("render", take, "-o", str(video), *common).returncode == 0
+    ok, encoded = cv2.VideoCapture(str(video)).read()
+    lossless = cv2.imread(str(folder / "000020.png"))
+    assert ok and lossless.shape == encoded.shape
+    mse = ((lossless.astype(float) - encoded.astype(float)) ** 2).mean()
+    assert 10 * np.log10(255 ** 2 / mse) > 28  # the same frame; the video only adds its codec's loss
+    # Over the plate, the PNG is the source frame itself away from the person (lossless), and the
+    # double drawn where the person is.
+    manifest = native.read_take(take)
+    reader = native.VideoReader(manifest["source"]["path"])
+    reader.seek(20)
+    source = reader.read().astype(float)
+    person = native.read_mask(os.path.join(take, next(f["mask"] for f in manifest["frames"] if f["index"] == 20))) > 0
+    away = ~(cv2.dilate(person.astype(np.uint8), np.ones((15, 15), np.uint8)) > 0)
+    difference = np.abs(lossless.astype(float) - source).mean(axis=2)
+    assert difference[away].mean() < 1.0 and difference[person].mean() > 3 * max(difference[away].mean(), 0.3)
+    # Refusals: a folder with files in it (left as it was), a video type the writer does not make.
+    result = run("render", take, "-o", str(folder) + os.sep, *common)
+    assert result.returncode == 2 and "folder with files in it" in result.stderr
+    assert sorted(p.name for p in folder.iterdir()) == ["000020.png", "000021.png"]
+    result = run("render", take, "-o", str(tmp_path / "frames.avi"), *common)
+    assert result.returncode == 2 and "write an .mp4 video" in result.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frames", "frames.mp4"]
+
+
 def test_the_room_without_the_person_is_the_empty_room(native, captured, clip, tmp_path):
     """The texture stage's room plate is the ground truth's empty room (its render without the actor) as
     closely as the video's own person-free pixels are; rendered from the source camera over it, the double

@@ -468,7 +468,8 @@ def build_parser():
 
     p = verbs.add_parser("render", help="film the take's double from a chosen camera to a video (headless Blender)")
     p.add_argument("take")
-    p.add_argument("-o", "--output", required=True, metavar="OUT.mp4")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.mp4",
+                   help="a video, or a folder (ending in /) for a lossless PNG per frame (000042.png: source frame 42)")
     p.add_argument("--calib", metavar="FILE", help="calibration JSON with the camera to film from")
     p.add_argument("--camera", metavar="NAME", help="camera name in --calib")
     p.add_argument("--orbit", type=float, metavar="DEG", help="degrees around the person from the source camera")

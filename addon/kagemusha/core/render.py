@@ -41,6 +41,7 @@ def render(native, take, output, view, background="color", colour="grey", image=
     {"calibration", "camera"}. `frame_textures`: the take's per-frame textures where it has them (else the
     whole clip's atlas). `lens`: a real camera's lens distortion applied (else Blender's pinhole image).
     Raises ValueError for choices that cannot work."""
+    check_output(output)
     manifest = native.read_take(take)
     if background == "plate" and not motion_takes.frames_follow_video(manifest):
         raise ValueError("this take's motion was not filmed (it comes from %s): it has no plate; use --background "
@@ -56,7 +57,7 @@ def render(native, take, output, view, background="color", colour="grey", image=
     # Before Blender starts: a calibration without the named camera is a clear error here.
     camera = real_camera_of_view(native, manifest, view)
     first, last = frames if frames else (manifest["frame_range"]["begin"], manifest["frame_range"]["end"] - 1)
-    work = tempfile.mkdtemp(prefix=".kagemusha-render-", dir=os.path.dirname(os.path.abspath(output)))
+    work = tempfile.mkdtemp(prefix=".kagemusha-render-", dir=os.path.dirname(os.path.abspath(output).rstrip(os.sep)))
     try:
         settings_path = os.path.join(work, "settings.json")
         json.dump({"addon_root": ADDON_ROOT, "take": os.path.abspath(take), "frames_dir": work, "view": view,
@@ -123,9 +124,7 @@ def _encode(native, manifest, work, summary, output, background, fill, image, ma
             raise ValueError(f"background image '{image}' cannot be read")
         backdrop = cv2.resize(backdrop, (width, height), interpolation=cv2.INTER_AREA)
     reader = native.VideoReader(manifest["source"]["path"]) if background == "plate" else None
-    handle, temporary = tempfile.mkstemp(suffix=".mp4", dir=os.path.dirname(os.path.abspath(output)))
-    os.close(handle)
-    writer = cv2.VideoWriter(temporary, cv2.VideoWriter_fourcc(*"mp4v"), manifest["fps"], (width, height))
+    sink = (_PngFrames if is_frame_folder(output) else _Video)(output, manifest["fps"], (width, height))
     try:
         for index in summary["frames"]:
             rgba = cv2.imread(os.path.join(work, "%06d.png" % index), cv2.IMREAD_UNCHANGED)
@@ -142,13 +141,78 @@ def _encode(native, manifest, work, summary, output, background, fill, image, ma
                 warped = cv2.remap(np.dstack([person, alpha]), maps[0], maps[1], cv2.INTER_LINEAR,
                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
                 person, alpha = warped[..., :3], warped[..., 3:4]
-            writer.write(np.clip(base * (1 - alpha) + person + 0.5, 0, 255).astype(np.uint8))
-        writer.release()
-        os.chmod(temporary, 0o666 & ~_umask())   # mkstemp makes it private; a video is for everyone
-        os.replace(temporary, output)
+            sink.write(index, np.clip(base * (1 - alpha) + person + 0.5, 0, 255).astype(np.uint8))
+        sink.commit()
     finally:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
+        sink.discard()
+
+
+def is_frame_folder(output):
+    """An output that names a folder (ends in a slash, or is one) gets a PNG per frame instead of a video."""
+    return output.endswith(("/", os.sep)) or os.path.isdir(output)
+
+
+def check_output(output):
+    """ValueError when the render could not be written there (before Blender starts)."""
+    if is_frame_folder(output):
+        folder = os.path.abspath(output)
+        if os.path.isdir(folder) and os.listdir(folder):
+            raise ValueError(f"{output} is a folder with files in it; give a new or empty folder for the PNG frames")
+        parent = os.path.dirname(folder.rstrip(os.sep))
+    else:
+        if not output.lower().endswith((".mp4", ".m4v", ".mov")):
+            raise ValueError(f"{output}: write an .mp4 video, or name a folder (ending in /) for a PNG per frame")
+        parent = os.path.dirname(os.path.abspath(output))
+    if not os.path.isdir(parent):
+        raise ValueError(f"{parent} does not exist: create it first")
+
+
+class _Video:
+    """An MPEG-4 video, written beside its place and moved there when complete."""
+
+    def __init__(self, output, fps, size):
+        self.output = output
+        handle, self.temporary = tempfile.mkstemp(suffix=".mp4", dir=os.path.dirname(os.path.abspath(output)))
+        os.close(handle)
+        self.writer = cv2.VideoWriter(self.temporary, cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+        if not self.writer.isOpened():
+            self.discard()
+            raise RuntimeError(f"OpenCV cannot write an MPEG-4 video to {output}")
+
+    def write(self, index, frame):
+        self.writer.write(frame)
+
+    def commit(self):
+        self.writer.release()
+        os.chmod(self.temporary, 0o666 & ~_umask())   # mkstemp makes it private; a video is for everyone
+        os.replace(self.temporary, self.output)
+
+    def discard(self):
+        if os.path.exists(self.temporary):
+            os.unlink(self.temporary)
+
+
+class _PngFrames:
+    """A lossless PNG per frame, named by its source frame (000042.png), for compositing and for
+    measuring (the MPEG-4 video re-encodes a real frame of the ground-truth walk at 33.6 dB PSNR in
+    the person). Written into a folder beside the target and moved into place when complete."""
+
+    def __init__(self, output, fps, size):
+        self.output = os.path.abspath(output).rstrip(os.sep)
+        self.staging = tempfile.mkdtemp(prefix=".kagemusha-frames-", dir=os.path.dirname(self.output))
+
+    def write(self, index, frame):
+        if not cv2.imwrite(os.path.join(self.staging, "%06d.png" % index), frame):
+            raise RuntimeError(f"cannot write frame {index} into {self.staging}")
+
+    def commit(self):
+        os.chmod(self.staging, 0o777 & ~_umask())
+        if os.path.isdir(self.output):
+            os.rmdir(self.output)  # empty (check_output): the finished frames take its place
+        os.replace(self.staging, self.output)
+
+    def discard(self):
+        shutil.rmtree(self.staging, ignore_errors=True)
 
 
 def _umask():
