@@ -76,13 +76,13 @@ def stack(path, paths):
     write_image(path, np.vstack(images))
 
 
-def write_image(path, image):
+def write_image(path, image, params=()):
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     handle, temporary = tempfile.mkstemp(suffix=os.path.splitext(path)[1], dir=folder)
     os.close(handle)
     try:
-        if not cv2.imwrite(temporary, image):
+        if not cv2.imwrite(temporary, image, list(params)):
             raise OSError("could not write " + path)
         os.replace(temporary, path)
     finally:

@@ -57,7 +57,7 @@ def render(native, take, output, view, background="color", colour="grey", image=
     # Before Blender starts: a calibration without the named camera is a clear error here.
     camera = real_camera_of_view(native, manifest, view)
     first, last = frames if frames else (manifest["frame_range"]["begin"], manifest["frame_range"]["end"] - 1)
-    work = tempfile.mkdtemp(prefix=".kagemusha-render-", dir=os.path.dirname(os.path.abspath(output).rstrip(os.sep)))
+    work = tempfile.mkdtemp(prefix=".kagemusha-render-", dir=os.path.dirname(os.path.abspath(output)))
     try:
         settings_path = os.path.join(work, "settings.json")
         json.dump({"addon_root": ADDON_ROOT, "take": os.path.abspath(take), "frames_dir": work, "view": view,
@@ -155,14 +155,11 @@ def is_frame_folder(output):
 def check_output(output):
     """ValueError when the render could not be written there (before Blender starts)."""
     if is_frame_folder(output):
-        folder = os.path.abspath(output)
-        if os.path.isdir(folder) and os.listdir(folder):
+        if os.path.isdir(output) and os.listdir(output):
             raise ValueError(f"{output} is a folder with files in it; give a new or empty folder for the PNG frames")
-        parent = os.path.dirname(folder.rstrip(os.sep))
-    else:
-        if not output.lower().endswith((".mp4", ".m4v", ".mov")):
-            raise ValueError(f"{output}: write an .mp4 video, or name a folder (ending in /) for a PNG per frame")
-        parent = os.path.dirname(os.path.abspath(output))
+    elif not output.lower().endswith((".mp4", ".m4v", ".mov")):
+        raise ValueError(f"{output}: write an .mp4 video, or name a folder (ending in /) for a PNG per frame")
+    parent = os.path.dirname(os.path.abspath(output))  # abspath drops a folder's trailing slash
     if not os.path.isdir(parent):
         raise ValueError(f"{parent} does not exist: create it first")
 
@@ -198,7 +195,7 @@ class _PngFrames:
     the person). Written into a folder beside the target and moved into place when complete."""
 
     def __init__(self, output, fps, size):
-        self.output = os.path.abspath(output).rstrip(os.sep)
+        self.output = os.path.abspath(output)
         self.staging = tempfile.mkdtemp(prefix=".kagemusha-frames-", dir=os.path.dirname(self.output))
 
     def write(self, index, frame):

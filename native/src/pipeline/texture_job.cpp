@@ -278,9 +278,7 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   // rendering over it says so.
   std::optional<RoomPlate> plate;
   take.room.reset();
-  take.warnings.erase(std::remove_if(take.warnings.begin(), take.warnings.end(),
-                                     [](const std::string& w) { return w.rfind(kRoomWarningPrefix, 0) == 0; }),
-                      take.warnings.end());
+  take.drop_warnings(kRoomWarningPrefix);
   if (room.ready()) {
     plate = room.build();
     rep.room_plate_frames = plate->frames;

@@ -241,9 +241,7 @@ nlohmann::json tracked_record(const TakeFrame& frame, const FrameResult& r, cons
 // The anchor, with a warning in the take when it is only the best of a poor
 // lot; the warnings of an earlier run of this stage are replaced.
 int choose_anchor_or_warn(Take& take, const fs::path& take_dir) {
-  take.warnings.erase(std::remove_if(take.warnings.begin(), take.warnings.end(),
-                                     [](const std::string& w) { return w.rfind("tracking:", 0) == 0; }),
-                      take.warnings.end());
+  take.drop_warnings("tracking:");
   int anchor = choose_anchor(take.frames, false);
   if (anchor >= 0) return anchor;
   anchor = choose_anchor(take.frames, true);

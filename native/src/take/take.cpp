@@ -1,5 +1,6 @@
 #include "kagemusha/take/take.h"
 
+#include <algorithm>
 #include <ctime>
 
 #include "kagemusha/acquire/calibration_io.h"
@@ -151,6 +152,12 @@ const TakeStage* Take::stage(const std::string& name) const {
   for (const auto& s : stages)
     if (s.name == name) return &s;
   return nullptr;
+}
+
+void Take::drop_warnings(const std::string& prefix) {
+  warnings.erase(std::remove_if(warnings.begin(), warnings.end(),
+                                [&](const std::string& w) { return w.rfind(prefix, 0) == 0; }),
+                 warnings.end());
 }
 
 std::string utc_now_iso8601() {

@@ -64,6 +64,8 @@ struct Take {
   std::vector<std::string> warnings;
 
   const TakeStage* stage(const std::string& name) const;
+  // Drops the warnings that start with `prefix`: a stage run again replaces its own.
+  void drop_warnings(const std::string& prefix);
 };
 
 // The manifest as JSON, and back. `origin` names the file in error messages.
