@@ -166,6 +166,48 @@ def test_a_lost_track_restarts_on_an_unconfident_pose_that_fits(native, captured
         np.median([errors[i] for i in after]), np.median([plain[i] for i in after]))
 
 
+def _turned_round_anchor(native, take, target):
+    """A copy of `take` whose anchor is hand-set to its initial pose turned round (180 degrees
+    about the world's up, z in the calibration), so tracking starts facing away from the truth."""
+    import cv2
+    anchor = native.track_take(take, output=target + "_plain", fit_surface=False,
+                               fit_frame_surfaces=False)["anchor_frame"]
+    shutil.copytree(take, target)
+    manifest_path = os.path.join(target, "take.json")
+    manifest = json.load(open(manifest_path))
+    frame = next(f for f in manifest["frames"] if f["index"] == anchor)
+    initial = frame["pose"].get("initial", frame["pose"])  # a tracked take keeps it under "initial"
+    rotation, _ = cv2.Rodrigues(np.asarray(initial["root_rotation"], float))
+    initial["root_rotation"] = cv2.Rodrigues(np.diag([-1.0, -1.0, 1.0]) @ rotation)[0].ravel().tolist()
+    initial.pop("keypoint_pose", None)
+    frame["quality"]["flags"] = sorted(set(frame["quality"]["flags"]) | {"init_manual"})
+    json.dump(manifest, open(manifest_path, "w"), indent=1)
+    return anchor
+
+
+def test_keypoints_outvote_a_track_turned_round(native, captured, clip, tmp_path):
+    """A body turned round fits the silhouette as well and passes the detections' gate, and the
+    detections' soft pull cannot turn it back; the frames' keypoints, which know left from right,
+    restart it on the initial pose they side with (keypoint_outvote)."""
+    take, _ = captured
+    turned = str(tmp_path / "turned")
+    anchor = _turned_round_anchor(native, take, turned)
+    results = {}
+    for frames in (0, 3):
+        out = str(tmp_path / ("tracked_%d" % frames))
+        report = native.track_take(turned, output=out, keypoint_outvote=frames, fit_surface=False,
+                                   fit_frame_surfaces=False)
+        assert report["anchor_frame"] == anchor
+        errors = mpjpe_by_frame(native, native.read_take(out), clip)
+        away = [errors[i] for i in errors if abs(i - anchor) >= 10]
+        assert len(away) >= 20
+        results[frames] = (report["reinitialised_frames"], float(np.median(away)))
+    assert results[0][0] == [] and results[0][1] > 180, results  # it stays turned round without
+    near = [i for i in results[3][0] if abs(i - anchor) <= 6]
+    assert near, results  # restarted within a few frames of the anchor
+    assert results[3][1] < 110 and results[3][1] < results[0][1] - 80, results
+
+
 def test_capture_errors_are_clear_and_leave_nothing(native, tmp_path):
     out = tmp_path / "take"
     result = run("capture", str(tmp_path / "missing.mp4"), "-o", str(out), "-q")

@@ -141,9 +141,12 @@ def _tracker_settings(args):
 
 
 def _track_options(args):
-    return {"smoothing": args.smoothing, "recovery": not args.no_recovery, "lost_iou": args.lost_iou,
-            "settings": _tracker_settings(args), "fit_surface": not args.no_surface_fit,
-            "fit_frame_surfaces": not args.no_frame_surfaces}
+    options = {"smoothing": args.smoothing, "recovery": not args.no_recovery, "lost_iou": args.lost_iou,
+               "settings": _tracker_settings(args), "fit_surface": not args.no_surface_fit,
+               "fit_frame_surfaces": not args.no_frame_surfaces}
+    if getattr(args, "no_keypoints", False):
+        options["keypoint_outvote"] = 0  # the keypoints' say in restarting the track goes with them
+    return options
 
 
 def cmd_track(args):
@@ -563,8 +566,9 @@ def _add_track_arguments(p):
                    help="weight of the pull of the joint angles one view leaves open towards those of everyday "
                         "motion capture (a learned prior; default 10; 0: off): see docs/tracking.md")
     p.add_argument("--no-keypoints", action="store_true",
-                   help="without the learned keypoints (default: used where the take has them; capture finds "
-                        "them when tools/setup_keypoints.py has installed the model)")
+                   help="without the learned keypoints: neither their pull on the limb joints nor their "
+                        "outvote of a track that turned round (default: used where the take has them; capture "
+                        "finds them when tools/setup_keypoints.py has installed the model)")
     p.add_argument("--no-surface-fit", action="store_true",
                    help="keep the body mesh as the part solids make it (default: its surface is fitted to the "
                         "masks of 40 well-tracked frames, so the double has the person's outline; docs/body-mesh.md)")

@@ -26,6 +26,7 @@ def _capture_work(native, settings):
              "fit_surface": settings.fit_surface, "fit_frame_surfaces": settings.fit_surface}
     if not settings.use_keypoints:
         track["settings"]["keypoint_weight"] = 0.0
+        track["keypoint_outvote"] = 0
 
     def work(progress):
         return capture.capture(native, video, take, silhouettes=silhouettes, track=track, progress=progress,

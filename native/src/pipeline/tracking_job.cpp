@@ -97,6 +97,7 @@ class DirectionalPass {
     bad_ = 0;
     disagreeing_ = 0;
     steady_ = 0;
+    keypoint_outvoting_ = 0;
     lost_ = false;
     started_ = true;
   }
@@ -152,8 +153,18 @@ class DirectionalPass {
       steady_ = 0;
     }
     previous_detection_ = detection;
+    // Initial poses the keypoints side with, frame after frame, outvote the
+    // track too: a body turned round in a side view, or a limb crossed over,
+    // drew the track into a pose the detection's soft pull cannot undo.
+    keypoint_outvoting_ = detection && keypoints_prefer(*detection, s.pose, frame)
+                              ? keypoint_outvoting_ + 1 : 0;
     if (bad_ >= o_.lost_after || disagreeing_ >= o_.lost_after) lost_ = true;
     if (o_.recovery && steady_ >= kOutvote && detection) {
+      start(i, frame, *detection);
+      results_[i].reinitialised = true;
+      return;
+    }
+    if (o_.recovery && detection && o_.keypoint_outvote_frames > 0 && keypoint_outvoting_ >= o_.keypoint_outvote_frames) {
       start(i, frame, *detection);
       results_[i].reinitialised = true;
       return;
@@ -163,6 +174,19 @@ class DirectionalPass {
   }
 
  private:
+  // Whether the frame's keypoints side with the detection against the
+  // tracked pose (TrackingJobOptions::keypoint_outvote_*).
+  bool keypoints_prefer(const BodyPose& detection, const BodyPose& tracked, const TrackerFrame& frame) const {
+    if (o_.keypoint_outvote_frames <= 0 || !frame.keypoints || frame.mask.empty()) return false;
+    const double height = long_side_of_mask(frame.mask);
+    const CameraModel& camera = tracker_.work_camera();
+    constexpr double kMinVisibility = 0.5;
+    const double track = keypoint_error(shape_, tracked, camera, *frame.keypoints, height, kMinVisibility);
+    const double own = keypoint_error(shape_, detection, camera, *frame.keypoints, height, kMinVisibility);
+    return track >= 0 && own >= 0 && track - own >= o_.keypoint_outvote_margin &&
+           own <= o_.keypoint_outvote_ratio * track;
+  }
+
   // Restart a lost track on this frame's initial pose: a confident one, or
   // (clips whose poses the database covers poorly may have none for a long
   // while) any that fits the silhouette clearly better than the lost track
@@ -203,6 +227,7 @@ class DirectionalPass {
   int bad_ = 0;
   int disagreeing_ = 0;  // confident initial poses in a row the gate turned away
   int steady_ = 0;       // rejected initial poses in a row that agree with each other
+  int keypoint_outvoting_ = 0;  // initial poses in a row the keypoints prefer to the track
   std::optional<BodyPose> previous_detection_;
   static constexpr double kSteady = 0.12;  // metres between consecutive frames' articulations
   static constexpr int kOutvote = 8;       // frames of steady disagreement before a restart
@@ -503,9 +528,10 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
       throw VideoError(take.source.path + ": the video ends at frame " + std::to_string(f.index) + ", before the take does");
     const cv::Mat mask = f.mask.empty() ? cv::Mat() : read_mask_png(o.take / f.mask);
     TrackerFrame frame = tracker.prepare(image, mask);
-    if (f.keypoints && (o.tracker.keypoint_weight > 0 || o.tracker.world_keypoint_weight > 0)) {
+    if (f.keypoints) {
+      // The tracker's terms use them by its settings; the keypoint outvote, always.
       frame.keypoints = tracker.prepare_keypoints(*f.keypoints);
-      ++rep.keypoint_frames;
+      if (o.tracker.keypoint_weight > 0 || o.tracker.world_keypoint_weight > 0) ++rep.keypoint_frames;
     }
     rep.seconds_decode += seconds_since(td);
     const auto tt = Clock::now();

@@ -40,6 +40,16 @@ struct TrackingJobOptions {
   // with its confidence, at least 0.2): the lifted poses are the better guess
   // of the limbs wherever the silhouette's reading disagrees with them.
   double keypoint_pose_confidence = 1.0;
+  // Restart on the frame's initial pose (or keypoint pose) when its limb
+  // joints project onto the frame's keypoints clearly closer than the
+  // track's - by `keypoint_outvote_margin` of the person's height, and to at
+  // most `keypoint_outvote_ratio` of the track's error - this many frames in
+  // a row. The detection's pull is soft and nearly symmetric about a body
+  // turned round (a standing body flipped passes the gate), so a track that
+  // turned round or crossed a limb over stays so without it. 0: off.
+  int keypoint_outvote_frames = 3;
+  double keypoint_outvote_margin = 0.02;
+  double keypoint_outvote_ratio = 0.6;
   bool refine_widths = true;           // fit the parts' widths to the masks of well-tracked frames
   // Fit the body mesh's surface to the masks of well-tracked frames
   // (track/surface_fit) before it is stored: the double then has this

@@ -62,11 +62,14 @@ struct TrackerSettings {
   double pose_prior_weight = 10.0;
   // Learned 2D keypoints (keypoints/keypoint_detector.h), where the frame has
   // them: each limb joint's projection is pulled towards its keypoint, which
-  // knows left from right where the silhouette cannot. Noise in working pixels
-  // (the network is good to 2-3 % of the body's height, 6-10 px of the 320 px
-  // working size); keypoints the network believes hidden are not used.
+  // knows left from right where the silhouette cannot. Noise in working pixels;
+  // keypoints the network believes hidden are not used. BlazePose's heavy
+  // network is good to 2-3 % of the body's height (ground truth, person 170 px:
+  // 2-6 px median); 4 rather than 8 since 2026-12-22 (bench/track, with the
+  // tracking job's keypoint outvote: worst clip 133 -> 125 mm, the shared
+  // recording's cross-view IoU 0.488 -> 0.493; docs/tracking.md).
   double keypoint_weight = 1.0;     // 0: off
-  double keypoint_sigma = 8.0;
+  double keypoint_sigma = 4.0;
   double keypoint_min_visibility = 0.5;
   // The network's 3D guess of the same joints (BodyKeypoints::world, about
   // the hips, scaled to the model's size): what one view does not show - is
