@@ -517,7 +517,15 @@ def test_render_writes_lossless_frames_into_a_folder(native, captured, tmp_path)
     assert sorted(p.name for p in folder.iterdir()) == ["000020.png", "000021.png"]
     result = run("render", take, "-o", str(tmp_path / "frames.avi"), *common)
     assert result.returncode == 2 and "write an .mp4 video" in result.stderr
+    result = run("render", take, "-o", str(tmp_path / "bad") + os.sep, "--frames", "22:20", "-q")
+    assert result.returncode == 2 and "A:B:STEP" in result.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["frames", "frames.mp4"]
+    # Every STEP-th frame of a range, counted from its first.
+    stepped = tmp_path / "stepped"
+    result = run("render", take, "-o", str(stepped) + os.sep, "--background", "color", "--engine", "workbench",
+                 "--frames", "20:31:5", "-q")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert sorted(p.name for p in stepped.iterdir()) == ["000020.png", "000025.png", "000030.png"]
 
 
 def test_the_room_without_the_person_is_the_empty_room(native, captured, clip, tmp_path):

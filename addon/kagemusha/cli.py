@@ -186,6 +186,19 @@ def cmd_texture(args):
     return 0
 
 
+def _render_frames(text):
+    """'A:B' or 'A:B:STEP' -> ((A, B - 1), STEP)."""
+    parts = text.split(":")
+    try:
+        numbers = [int(p) for p in parts]
+    except ValueError:
+        numbers = []
+    if len(numbers) not in (2, 3) or numbers[1] <= numbers[0] or (len(numbers) == 3 and numbers[2] < 1):
+        raise ValueError(f"--frames {text}: give A:B (source frames A..B-1) or A:B:STEP (every STEP-th of them), "
+                         "with A < B and STEP >= 1")
+    return (numbers[0], numbers[1] - 1), (numbers[2] if len(numbers) == 3 else 1)
+
+
 def cmd_render(args):
     from kagemusha.core import render
 
@@ -199,14 +212,17 @@ def cmd_render(args):
         view = {"source": True}
     else:
         view = {"orbit": args.orbit or 0.0, "elevation": args.elevation or 0.0, "distance": args.distance or 0.0}
-    frames = None
+    frames, step = None, 1
     if args.frames:
-        first, _, last = args.frames.partition(":")
-        frames = (int(first), int(last) - 1)
+        try:
+            frames, step = _render_frames(args.frames)
+        except ValueError as exc:
+            sys.stderr.write(f"kagemusha render: {exc}\n")
+            return EXIT_BAD_INPUT
     try:
         summary = render.render(native, args.take, args.output, view, background=args.background,
                                 colour=args.colour, image=args.image, engine=args.engine, samples=args.samples,
-                                scale=args.scale, frames=frames, progress=ProgressLine(not args.quiet),
+                                scale=args.scale, frames=frames, step=step, progress=ProgressLine(not args.quiet),
                                 frame_textures=not args.clip_texture, lens=not args.pinhole)
     except (ValueError, RuntimeError) as exc:
         sys.stderr.write(f"kagemusha render: {exc}\n")
@@ -486,7 +502,8 @@ def build_parser():
     p.add_argument("--colour", default="grey", help="background colour: grey, black, white, green, blue or #rrggbb")
     p.add_argument("--image", help="background image for --background image")
     p.add_argument("--scale", type=float, default=1.0, help="output size as a share of the source's (e.g. 0.5)")
-    p.add_argument("--frames", metavar="A:B", help="source frames A..B-1 (default: every posed frame)")
+    p.add_argument("--frames", metavar="A:B[:STEP]",
+                   help="source frames A..B-1, every STEP-th of them (default: every posed frame)")
     p.add_argument("--clip-texture", action="store_true",
                    help="the whole clip's atlas on every frame, not the take's per-frame textures")
     p.add_argument("--pinhole", action="store_true",

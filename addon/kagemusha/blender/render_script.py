@@ -3,7 +3,7 @@
     blender -b --factory-startup --python render_script.py -- SETTINGS.json
 
 SETTINGS: {"addon_root", "take", "frames_dir", "view": {"orbit", "elevation", "distance", "calibration",
-"camera", "source"}, "engine", "samples", "scale", "first", "last", "frame_textures"}. Writes RGBA PNG frames
+"camera", "source"}, "engine", "samples", "scale", "first", "last", "step", "frame_textures"}. Writes RGBA PNG frames
 (transparent film: the caller composites the background) named by source frame number, and
 prints one line "KAGEMUSHA_RENDER {json}" with what it rendered.
 """
@@ -67,7 +67,8 @@ background.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
 background.inputs["Strength"].default_value = 1.0
 
 frames = [f["index"] for f in manifest["frames"] if f.get("pose")]
-frames = [f for f in frames if settings["first"] <= f <= settings["last"]]
+step = max(1, int(settings.get("step", 1)))
+frames = [f for f in frames if settings["first"] <= f <= settings["last"] and (f - settings["first"]) % step == 0]
 per_frame = []
 for index in frames:
     scene.frame_set(index)

@@ -36,9 +36,10 @@ def parse_colour(text):
 
 
 def render(native, take, output, view, background="color", colour="grey", image=None, engine="eevee", samples=32,
-           scale=1.0, frames=None, blender="blender", progress=None, frame_textures=True, lens=True):
+           scale=1.0, frames=None, step=1, blender="blender", progress=None, frame_textures=True, lens=True):
     """Render; returns a summary dict. `view`: {"source": True} or {"orbit", "elevation", "distance"} or
-    {"calibration", "camera"}. `frame_textures`: the take's per-frame textures where it has them (else the
+    {"calibration", "camera"}. `frames`: (first, last) source frames, inclusive; `step`: every step-th of
+    them, counted from first. `frame_textures`: the take's per-frame textures where it has them (else the
     whole clip's atlas). `lens`: a real camera's lens distortion applied (else Blender's pinhole image).
     Raises ValueError for choices that cannot work."""
     check_output(output)
@@ -62,7 +63,7 @@ def render(native, take, output, view, background="color", colour="grey", image=
         settings_path = os.path.join(work, "settings.json")
         json.dump({"addon_root": ADDON_ROOT, "take": os.path.abspath(take), "frames_dir": work, "view": view,
                    "engine": engine, "samples": samples, "scale": scale, "first": first, "last": last,
-                   "frame_textures": bool(frame_textures)},
+                   "step": int(step), "frame_textures": bool(frame_textures)},
                   open(settings_path, "w"))
         if progress:
             progress(0.05, "rendering in Blender")
@@ -80,7 +81,7 @@ def render(native, take, output, view, background="color", colour="grey", image=
         # at the edges of a 1080p frame), so the render is warped the same way before it meets the plate.
         maps = views.lens_distortion_maps(camera, *summary["size"]) if camera and lens else None
         summary["lens_distortion"] = maps is not None
-        _encode(native, manifest, work, summary, output, background, fill, image, maps)
+        _encode(native, manifest, work, summary, output, background, fill, image, maps, step)
         summary["output"] = os.path.abspath(output)
         return summary
     finally:
@@ -113,7 +114,7 @@ def real_camera_of_view(native, manifest, view):
     return None
 
 
-def _encode(native, manifest, work, summary, output, background, fill, image, maps=None):
+def _encode(native, manifest, work, summary, output, background, fill, image, maps=None, step=1):
     """Composite every rendered frame (warped by `maps`, lens_distortion_maps, when given) over the
     background and write the video atomically."""
     width, height = summary["size"]
@@ -124,7 +125,9 @@ def _encode(native, manifest, work, summary, output, background, fill, image, ma
             raise ValueError(f"background image '{image}' cannot be read")
         backdrop = cv2.resize(backdrop, (width, height), interpolation=cv2.INTER_AREA)
     reader = native.VideoReader(manifest["source"]["path"]) if background == "plate" else None
-    sink = (_PngFrames if is_frame_folder(output) else _Video)(output, manifest["fps"], (width, height))
+    # Every step-th frame plays at fps/step: the motion keeps its speed.
+    sink = (_PngFrames if is_frame_folder(output) else _Video)(output, manifest["fps"] / max(1, int(step)),
+                                                               (width, height))
     try:
         for index in summary["frames"]:
             rgba = cv2.imread(os.path.join(work, "%06d.png" % index), cv2.IMREAD_UNCHANGED)
