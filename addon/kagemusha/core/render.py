@@ -43,6 +43,9 @@ def render(native, take, output, view, background="color", colour="grey", image=
     whole clip's atlas). `lens`: a real camera's lens distortion applied (else Blender's pinhole image).
     Raises ValueError for choices that cannot work."""
     check_output(output)
+    step = int(step)
+    if step < 1:
+        raise ValueError(f"frame step {step}: render every step-th frame with a step of 1 or more")
     manifest = native.read_take(take)
     if background == "plate" and not motion_takes.frames_follow_video(manifest):
         raise ValueError("this take's motion was not filmed (it comes from %s): it has no plate; use --background "
@@ -63,7 +66,7 @@ def render(native, take, output, view, background="color", colour="grey", image=
         settings_path = os.path.join(work, "settings.json")
         json.dump({"addon_root": ADDON_ROOT, "take": os.path.abspath(take), "frames_dir": work, "view": view,
                    "engine": engine, "samples": samples, "scale": scale, "first": first, "last": last,
-                   "step": int(step), "frame_textures": bool(frame_textures)},
+                   "step": step, "frame_textures": bool(frame_textures)},
                   open(settings_path, "w"))
         if progress:
             progress(0.05, "rendering in Blender")
@@ -126,8 +129,7 @@ def _encode(native, manifest, work, summary, output, background, fill, image, ma
         backdrop = cv2.resize(backdrop, (width, height), interpolation=cv2.INTER_AREA)
     reader = native.VideoReader(manifest["source"]["path"]) if background == "plate" else None
     # Every step-th frame plays at fps/step: the motion keeps its speed.
-    sink = (_PngFrames if is_frame_folder(output) else _Video)(output, manifest["fps"] / max(1, int(step)),
-                                                               (width, height))
+    sink = (_PngFrames if is_frame_folder(output) else _Video)(output, manifest["fps"] / step, (width, height))
     try:
         for index in summary["frames"]:
             rgba = cv2.imread(os.path.join(work, "%06d.png" % index), cv2.IMREAD_UNCHANGED)

@@ -159,12 +159,9 @@ class DirectionalPass {
     keypoint_outvoting_ = detection && keypoints_prefer(*detection, s.pose, frame)
                               ? keypoint_outvoting_ + 1 : 0;
     if (bad_ >= o_.lost_after || disagreeing_ >= o_.lost_after) lost_ = true;
-    if (o_.recovery && steady_ >= kOutvote && detection) {
-      start(i, frame, *detection);
-      results_[i].reinitialised = true;
-      return;
-    }
-    if (o_.recovery && detection && o_.keypoint_outvote_frames > 0 && keypoint_outvoting_ >= o_.keypoint_outvote_frames) {
+    const bool outvoted = steady_ >= kOutvote ||
+                          (o_.keypoint_outvote_frames > 0 && keypoint_outvoting_ >= o_.keypoint_outvote_frames);
+    if (o_.recovery && outvoted && detection) {
       start(i, frame, *detection);
       results_[i].reinitialised = true;
       return;
