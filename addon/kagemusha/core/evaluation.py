@@ -18,28 +18,35 @@ def select_joints(frame, names, wanted):
     return np.asarray(frame, dtype=float)[[lookup[w] for w in wanted]]
 
 
-def _root(joints, names):
-    return joints[[names.index(h) for h in HIPS]].mean(axis=0)
+def root_of(joints, names):
+    """The mid-point of the hips."""
+    return np.asarray(joints, float)[[names.index(h) for h in HIPS]].mean(axis=0)
 
 
-def aligned_joint_errors(estimate, truth, names=None):
-    """Per-joint distance after moving both roots to the origin and scaling the estimate (least squares).
+def aligned_joint_differences(estimate, truth, names=None):
+    """Per-joint estimate minus truth (N x 3) after moving both roots to the origin and scaling the
+    estimate (least squares).
 
     A single camera cannot tell a small near person from a large far one, so
     scale and root position are aligned; the orientation is not (flips count).
     """
     from_names = names or _default_names()
-    e = np.asarray(estimate, float) - _root(np.asarray(estimate, float), from_names)
-    t = np.asarray(truth, float) - _root(np.asarray(truth, float), from_names)
+    e = np.asarray(estimate, float) - root_of(estimate, from_names)
+    t = np.asarray(truth, float) - root_of(truth, from_names)
     scale = float((e * t).sum() / max((e * e).sum(), 1e-12))
-    return np.linalg.norm(scale * e - t, axis=1)
+    return scale * e - t
+
+
+def aligned_joint_errors(estimate, truth, names=None):
+    """Per-joint distance after aligning root position and scale (aligned_joint_differences)."""
+    return np.linalg.norm(aligned_joint_differences(estimate, truth, names), axis=1)
 
 
 def facing(joints, names):
     """Unit forward direction of the body: (left x up), with left from right to left shoulders and hips."""
     j = np.asarray(joints, float)
     left = sum(j[names.index("Left" + s[4:])] - j[names.index("Right" + s[4:])] for s in ("LeftArm", "LeftUpLeg"))
-    up = j[names.index("Neck")] - _root(j, names)
+    up = j[names.index("Neck")] - root_of(j, names)
     forward = np.cross(left, up)
     return forward / max(np.linalg.norm(forward), 1e-12)
 
