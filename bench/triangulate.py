@@ -34,7 +34,12 @@ class View:
         return cv2.undistortPoints(np.asarray([[pixel]], float), self.K, self.dist).reshape(2)
 
     def project(self, X):
-        return cv2.projectPoints(np.asarray(X, float).reshape(1, 3), self.rvec, self.t, self.K, self.dist)[0].reshape(2)
+        return self.project_points(X).reshape(2)
+
+    def project_points(self, X):
+        """N x 3 world points -> N x 2 pixels (with the lens distortion)."""
+        X = np.asarray(X, float).reshape(-1, 3)
+        return cv2.projectPoints(X, self.rvec, self.t, self.K, self.dist)[0].reshape(-1, 2)
 
 
 def _linear(observations):
