@@ -170,12 +170,11 @@ def _turned_round_anchor(native, take, target):
     """A copy of `take` whose anchor is hand-set to its initial pose turned round (180 degrees
     about the world's up, z in the calibration), so tracking starts facing away from the truth."""
     import cv2
-    anchor = native.track_take(take, output=target + "_plain", fit_surface=False,
-                               fit_frame_surfaces=False)["anchor_frame"]
     shutil.copytree(take, target)
     manifest_path = os.path.join(target, "take.json")
     manifest = json.load(open(manifest_path))
-    frame = next(f for f in manifest["frames"] if f["index"] == anchor)
+    frame = next(f for f in manifest["frames"] if "track_anchor" in f["quality"]["flags"])  # capture's anchor
+    anchor = frame["index"]
     initial = frame["pose"].get("initial", frame["pose"])  # a tracked take keeps it under "initial"
     rotation, _ = cv2.Rodrigues(np.asarray(initial["root_rotation"], float))
     initial["root_rotation"] = cv2.Rodrigues(np.diag([-1.0, -1.0, 1.0]) @ rotation)[0].ravel().tolist()
