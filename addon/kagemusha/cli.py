@@ -212,14 +212,8 @@ def cmd_render(args):
         view = {"source": True}
     else:
         view = {"orbit": args.orbit or 0.0, "elevation": args.elevation or 0.0, "distance": args.distance or 0.0}
-    frames, step = None, 1
-    if args.frames:
-        try:
-            frames, step = _render_frames(args.frames)
-        except ValueError as exc:
-            sys.stderr.write(f"kagemusha render: {exc}\n")
-            return EXIT_BAD_INPUT
     try:
+        frames, step = _render_frames(args.frames) if args.frames else (None, 1)
         summary = render.render(native, args.take, args.output, view, background=args.background,
                                 colour=args.colour, image=args.image, engine=args.engine, samples=args.samples,
                                 scale=args.scale, frames=frames, step=step, progress=ProgressLine(not args.quiet),
