@@ -101,6 +101,13 @@ def test_tracking_without_recovery_or_silhouette_still_runs(native, captured, tm
     assert report["frames"] == 60 and report["reinitialised_frames"] == []
 
 
+def _captured_anchor(take):
+    """The frame the capture's tracking started from (flag track_anchor); tracking the same initial
+    poses again starts there too."""
+    manifest = json.load(open(os.path.join(take, "take.json")))
+    return next(f["index"] for f in manifest["frames"] if "track_anchor" in f["quality"]["flags"])
+
+
 def _with_blank_frames(take, target, indices, flag):
     """A copy of `take` whose frames `indices` have empty masks, flagged like the silhouette
     stage flags them (`sudden_change`, or `no_person` alone)."""
@@ -123,7 +130,7 @@ def test_tracking_carries_the_pose_over_sudden_changes(native, captured, tmp_pat
     """Frames the silhouette stage refused as a sudden change of the whole scene are carried
     over; the same frames simply without a person end the track (no recovery here)."""
     take, _ = captured
-    anchor = native.track_take(take, output=str(tmp_path / "plain"), recovery=False)["anchor_frame"]
+    anchor = _captured_anchor(take)
     blank = [anchor + 10, anchor + 11] if anchor + 12 < 60 else [anchor - 11, anchor - 10]
     flagged = _with_blank_frames(take, str(tmp_path / "sudden"), blank, "sudden_change")
     report = native.track_take(flagged, output=str(tmp_path / "sudden_tracked"), recovery=False)
@@ -170,11 +177,11 @@ def _turned_round_anchor(native, take, target):
     """A copy of `take` whose anchor is hand-set to its initial pose turned round (180 degrees
     about the world's up, z in the calibration), so tracking starts facing away from the truth."""
     import cv2
+    anchor = _captured_anchor(take)
     shutil.copytree(take, target)
     manifest_path = os.path.join(target, "take.json")
     manifest = json.load(open(manifest_path))
-    frame = next(f for f in manifest["frames"] if "track_anchor" in f["quality"]["flags"])  # capture's anchor
-    anchor = frame["index"]
+    frame = next(f for f in manifest["frames"] if f["index"] == anchor)
     initial = frame["pose"].get("initial", frame["pose"])  # a tracked take keeps it under "initial"
     rotation, _ = cv2.Rodrigues(np.asarray(initial["root_rotation"], float))
     initial["root_rotation"] = cv2.Rodrigues(np.diag([-1.0, -1.0, 1.0]) @ rotation)[0].ravel().tolist()
