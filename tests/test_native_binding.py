@@ -194,3 +194,26 @@ def test_quality_mode_without_the_model_says_how_to_get_it(native, walk_clip, tm
         native.extract_silhouettes(os.path.join(walk_clip, "cam1.mp4"), tmp_path / "take", frames="0:4",
                                    mode="quality", segmenter_model=str(tmp_path / "missing.onnx"))
     assert not (tmp_path / "take").exists()
+
+
+def test_part_ends_say_which_way_the_feet_hands_and_head_point(native):
+    """model_part_ends gives each part's joint and bone end in the pose's frame: at rest the feet point
+    forward (+z, the way the body faces) from the ankles, the hands hang down, the head rises from the
+    neck; turning the body half round about the vertical turns the feet to -z; the ends agree with
+    model_joints where the two meet (the left forearm's joint is the CMU LeftForeArm joint)."""
+    shape = native.body_shape(1.70)
+    rest = {"root_position": [0.0, 1.0, 3.0], "root_rotation": [0.0, 0.0, 0.0], "joints": {}}
+    ends = {k: (np.asarray(j), np.asarray(e)) for k, (j, e) in native.model_part_ends(rest, shape).items()}
+    assert len(ends) == 14
+    foot = ends["left_foot"][1] - ends["left_foot"][0]
+    assert foot[2] > 0.1 and foot[1] < 0
+    hand = ends["right_hand"][1] - ends["right_hand"][0]
+    assert hand[1] < -0.1 and abs(hand[0]) < 0.02
+    head = ends["head"][1] - ends["head"][0]
+    assert head[1] == pytest.approx(0.15 * 1.70, abs=0.01)
+    names = native.cmu_joint_names()
+    joints = np.asarray(native.model_joints(rest, shape))
+    assert np.allclose(ends["left_forearm"][0], joints[names.index("LeftForeArm")], atol=1e-9)
+    turned = dict(rest, root_rotation=[0.0, np.pi, 0.0])
+    j, e = (np.asarray(x) for x in native.model_part_ends(turned, shape)["left_foot"])
+    assert (e - j)[2] < -0.1

@@ -204,6 +204,22 @@ void bind_initialise(py::module_& m) {
         return joints_list(shape_arg(shape), pose_from_json(python_to_json(pose), "pose"));
       },
       py::arg("pose"), py::arg("shape") = py::none(), "The 14 CMU-named joints of a pose (its frame).");
+  m.def(
+      "model_part_ends",
+      [](const py::object& pose, const py::object& shape) {
+        const BodyShape s = shape_arg(shape);
+        const Kinematics kin = forward_kinematics(s, pose_from_json(python_to_json(pose), "pose"));
+        py::dict out;
+        for (int i = 0; i < kPartCount; ++i) {
+          const PartFrame& f = kin.parts[static_cast<size_t>(i)];
+          out[part_name(part_from_index(i))] = py::make_tuple(std::vector<double>{f.joint.x(), f.joint.y(), f.joint.z()},
+                                                              std::vector<double>{f.end.x(), f.end.y(), f.end.z()});
+        }
+        return out;
+      },
+      py::arg("pose"), py::arg("shape") = py::none(),
+      "Every part's joint and the far end of its bone, {part name: (joint, end)}, in the pose's frame: which way a "
+      "foot, a hand or the head points.");
   m.def("cmu_joint_names", &cmu_joint_names);
   m.def(
       "fit_pose_to_keypoints",
