@@ -214,6 +214,57 @@ def test_keypoints_outvote_a_track_turned_round(native, captured, clip, tmp_path
     assert results[3][1] < 110 and results[3][1] < results[0][1] - 80, results
 
 
+def test_the_track_passes_through_frames_posed_by_hand(native, captured, clip, tmp_path):
+    """A frame posed by hand other than the anchor is a key: the track is bent to pass through it
+    exactly (the key's correction fades out over half a second to either side, so no jump), nearby
+    frames take the better pose, and frames beyond its reach keep the track as it was (on the far
+    side of the anchor). Here the key is the body model fitted to the ground truth's joints 15
+    frames from the anchor; the anchor is set by hand too (to its own initial pose)."""
+    take, _ = captured
+    manifest = native.read_take(take)
+    anchor = _captured_anchor(take)
+    first, key = sorted((anchor, anchor + 15 if anchor + 15 < 60 else anchor - 15))
+    truth = json.load(open(os.path.join(clip, "joints3d.json")))
+    names = native.cmu_joint_names()
+    true_joints = evaluation.select_joints(truth["frames"][key], truth["joints"], names)
+    fitted = native.fit_pose_to_joints([np.asarray(j) for j in true_joints], shape=manifest["body_model"])["pose"]
+    runs = {}
+    for with_key in (False, True):
+        source = str(tmp_path / ("keyed" if with_key else "plain"))
+        shutil.copytree(take, source)
+        start = next(f for f in manifest["frames"] if f["index"] == first)["pose"]
+        native.set_take_frame_pose(source, first, start.get("initial", start))  # the anchor, by hand in both
+        if with_key:
+            native.set_take_frame_pose(source, key, fitted)
+        # The width fit off: it learns from every frame, the key's too, and would move the far ones a little.
+        report = native.track_take(source, output=source + "_tracked", refine_widths=False, fit_surface=False,
+                                   fit_frame_surfaces=False)
+        tracked = native.read_take(source + "_tracked")
+        joints = {f["index"]: np.asarray(native.model_joints(f["pose"], tracked["body_model"]))
+                  for f in tracked["frames"] if f.get("pose")}
+        runs[with_key] = (report, tracked, joints, mpjpe_by_frame(native, tracked, clip))
+    plain, keyed = runs[False], runs[True]
+    assert plain[0]["anchor_frame"] == keyed[0]["anchor_frame"] == first
+    assert plain[0]["key_frames"] == [] and keyed[0]["key_frames"] == [key]
+    frame = next(f for f in keyed[1]["frames"] if f["index"] == key)
+    assert "track_key" in frame["quality"]["flags"]
+    info = run("info", str(tmp_path / "keyed_tracked"))
+    assert info.returncode == 0 and json.loads(info.stdout)["tracking"]["key_frames"] == [key]
+    set_joints = np.asarray(native.model_joints(fitted, keyed[1]["body_model"]))
+    assert np.abs(keyed[2][key] - set_joints).max() < 1e-3  # exactly where it was set
+    near = [i for i in range(key - 5, key + 6) if i in keyed[3]]
+    assert keyed[3][key] < 30 and np.mean([keyed[3][i] for i in near]) < np.mean([plain[3][i] for i in near]) - 10, (
+        keyed[3][key], [round(keyed[3][i]) for i in near], [round(plain[3][i]) for i in near])
+
+    def steps(joints, frames):  # the largest joint move between consecutive frames, mm
+        return [1000 * np.linalg.norm(joints[i] - joints[i - 1], axis=1).max() for i in frames if i - 1 in joints]
+    around = range(key - 3, key + 4)
+    assert max(steps(keyed[2], around)) <= max(steps(plain[2], around)) + 10  # no jump onto the key
+    reach = int(round(0.5 * manifest["fps"]))
+    untouched = [i for i in plain[2] if abs(i - key) > reach and abs(i - first) > reach and (i - first) * (key - first) < 0]
+    assert untouched and all(np.abs(keyed[2][i] - plain[2][i]).max() < 1e-4 for i in untouched)
+
+
 def test_capture_errors_are_clear_and_leave_nothing(native, tmp_path):
     out = tmp_path / "take"
     result = run("capture", str(tmp_path / "missing.mp4"), "-o", str(out), "-q")

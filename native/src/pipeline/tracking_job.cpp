@@ -26,6 +26,7 @@ namespace {
 const char* const kLost = "track_lost";
 const char* const kReinitialised = "reinitialised";
 const char* const kAnchor = "track_anchor";
+const char* const kKey = "track_key";
 
 // The initial-pose record of a frame: kept under "initial" once tracked.
 const nlohmann::json* initial_record(const TakeFrame& f) {
@@ -70,6 +71,7 @@ struct FrameResult {
   double iou = 0.0;
   bool lost = false;
   bool reinitialised = false;
+  bool key = false;              // posed by hand (not the anchor): the track was made to pass through it
   int segment = -1;              // frames of one segment were tracked without a restart
 };
 
@@ -233,6 +235,74 @@ class DirectionalPass {
   bool lost_ = false;
   bool started_ = false;
 };
+
+bool hand_set(const TakeFrame& f) { return has_flag(f.quality, "init_manual") && initial_record(f) != nullptr; }
+
+BodyPose hand_set_pose(const TakeFrame& f, const CameraModel& camera) {
+  return pose_world_to_camera(pose_from_json(*initial_record(f), "manual pose"), camera);
+}
+
+// The fade of a key's correction `distance` frames from it: 1 at the key,
+// 0 from `reach` frames on, smooth (a raised cosine) in between.
+double key_fade(int distance, int reach) {
+  if (distance >= reach) return 0.0;
+  constexpr double kPi = 3.14159265358979323846;
+  return 0.5 * (1.0 + std::cos(kPi * static_cast<double>(distance) / reach));
+}
+
+// A frame posed by hand, and what its pose differs from the track there.
+struct TrackKey {
+  int frame;      // index into the take's frames
+  int segment;
+  Eigen::VectorXd correction;
+};
+
+// The correction the keys ask of frame f of `segment`: a key's own at the key;
+// between two keys of the segment nearer than 2 `reach`, from the one to the
+// other; else each key's faded by its distance.
+Eigen::VectorXd key_correction(const std::vector<TrackKey>& keys, int f, int segment, int reach) {
+  const TrackKey* before = nullptr;  // the nearest keys of the segment at or before / at or after f
+  const TrackKey* after = nullptr;
+  for (const TrackKey& k : keys) {
+    if (k.segment != segment) continue;
+    if (k.frame <= f && (!before || k.frame > before->frame)) before = &k;
+    if (k.frame >= f && (!after || k.frame < after->frame)) after = &k;
+  }
+  if (before && before == after) return before->correction;
+  if (before && after && after->frame - before->frame <= 2 * reach) {
+    const double u = static_cast<double>(f - before->frame) / (after->frame - before->frame);
+    return (1.0 - u) * before->correction + u * after->correction;
+  }
+  Eigen::VectorXd correction = Eigen::VectorXd::Zero(kPoseParameterCount);
+  for (const TrackKey* k : {before, after})
+    if (k) correction += key_fade(std::abs(f - k->frame), reach) * k->correction;
+  return correction;
+}
+
+// Frames posed by hand are keys the (smoothed) track must pass through: an
+// artist fixing the frames it got wrong - and the anchor, if it was set by
+// hand, which the smoothing moved a little. What the key differs from the
+// track there is added to the track around it, in full at the key and fading
+// out over `reach` frames to either side; between two keys nearer than twice
+// that, from the one correction to the other. So the track meets every key
+// exactly and without a jump, and keeps its own motion in between, as an
+// animator's offset layer would. A restart (a segment's cut) stops a key's reach.
+void pass_through_keys(std::vector<FrameResult>& results, const Take& take, const CameraModel& camera, int anchor,
+                       int reach) {
+  std::vector<TrackKey> keys;
+  for (size_t i = 0; i < results.size(); ++i) {
+    if (!results[i].pose || !hand_set(take.frames[i])) continue;
+    keys.push_back({static_cast<int>(i), results[i].segment,
+                    pose_difference(hand_set_pose(take.frames[i], camera), *results[i].pose)});
+    results[i].key = static_cast<int>(i) != anchor;
+  }
+  if (keys.empty()) return;
+  for (size_t i = 0; i < results.size(); ++i) {
+    if (!results[i].pose) continue;
+    const Eigen::VectorXd correction = key_correction(keys, static_cast<int>(i), results[i].segment, reach);
+    if (correction.squaredNorm() > 0.0) results[i].pose = clamp_to_limits(apply_pose_step(*results[i].pose, correction));
+  }
+}
 
 // Smooth each segment's poses on their own, in frame order: a restart is a cut.
 void smooth_segments(std::vector<FrameResult>& results, double sigma, int segments) {
@@ -407,7 +477,7 @@ void record_results(Take& take, std::vector<FrameResult>& results, int anchor, c
   for (size_t i = 0; i < take.frames.size(); ++i) {
     TakeFrame& f = take.frames[i];
     FrameResult& r = results[i];
-    for (const char* flag : {kLost, kReinitialised, kAnchor}) remove_flag(f.quality, flag);
+    for (const char* flag : {kLost, kReinitialised, kAnchor, kKey}) remove_flag(f.quality, flag);
     if (static_cast<int>(i) == anchor) add_flag(f.quality, kAnchor);
     if (r.lost) {
       add_flag(f.quality, kLost);
@@ -416,6 +486,10 @@ void record_results(Take& take, std::vector<FrameResult>& results, int anchor, c
     if (r.reinitialised) {
       add_flag(f.quality, kReinitialised);
       rep.reinitialised_frames.push_back(f.index);
+    }
+    if (r.key) {
+      add_flag(f.quality, kKey);
+      rep.key_frames.push_back(f.index);
     }
     if (!r.pose) continue;
     if (!f.mask.empty() && o.smoothing > 0) {
@@ -465,6 +539,7 @@ nlohmann::json TrackingJobReport::to_json() const {
           {"anchor_frame", anchor_frame},
           {"lost_frames", lost_frames},
           {"reinitialised_frames", reinitialised_frames},
+          {"key_frames", key_frames},
           {"iou_mean", iou_mean},
           {"iou_median", iou_median},
           {"seconds", seconds},
@@ -565,6 +640,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
   rep.detections_used = forward.detections_used + backward.detections_used;
 
   smooth_segments(results, o.smoothing_frames(take.fps), segments);
+  pass_through_keys(results, take, camera, anchor, o.key_reach_frames(take.fps));
   record_results(take, results, anchor, tracker, o, rep);
   nlohmann::json body = take.body_model ? *take.body_model : shape_to_json(shape);
   if (o.refine_widths && rep.width_iou_after > 0) {

@@ -6,6 +6,7 @@
 // tracker restarts from the next frame whose initial pose is confident. The
 // take is rewritten with per-frame poses, confidence and the marks.
 #include <algorithm>
+#include <cmath>
 #include <filesystem>
 #include <vector>
 
@@ -28,6 +29,10 @@ struct TrackingJobOptions {
   // the pirouettes unharmed (docs/tracking.md).
   double smoothing = -1.0;
   double smoothing_frames(double fps) const { return smoothing >= 0 ? smoothing : std::max(1.0, fps / 15.0); }
+  // How far (seconds) to either side of a frame posed by hand the track is
+  // bent to pass through it (docs/tracking.md, keys).
+  double key_reach = 0.5;
+  int key_reach_frames(double fps) const { return std::max(1, static_cast<int>(std::lround(key_reach * fps))); }
   bool recovery = true;                // re-initialise from confident initial poses when lost
   double lost_iou = 0.5;               // silhouette agreement below which a frame counts as bad
   int lost_after = 2;                  // consecutive bad frames before the track counts as lost
@@ -69,6 +74,7 @@ struct TrackingJobReport {
   int anchor_frame = -1;               // where tracking started (source frame number)
   std::vector<int> lost_frames;        // frames while the track was lost
   std::vector<int> reinitialised_frames;
+  std::vector<int> key_frames;         // frames posed by hand, other than the anchor, the track was made to pass through
   double iou_mean = 0.0, iou_median = 0.0;
   double seconds = 0.0;
   double seconds_decode = 0.0;         // reading and scaling frames
