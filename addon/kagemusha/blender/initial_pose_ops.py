@@ -213,7 +213,8 @@ class KAGEMUSHA_OT_add_body_model(bpy.types.Operator):
 class KAGEMUSHA_OT_use_initial_pose(bpy.types.Operator):
     bl_idname = "kagemusha.use_initial_pose"
     bl_label = "Use as Initial Pose"
-    bl_description = "Store the body model's pose as this frame's initial pose in the take (flag init_manual)"
+    bl_description = ("Store the body model's pose as this frame's pose in the take (flag init_manual): the first "
+                      "such frame is where tracking starts, every other one a key the track passes through")
     bl_options = {"REGISTER"}
 
     @classmethod
@@ -232,7 +233,7 @@ class KAGEMUSHA_OT_use_initial_pose(bpy.types.Operator):
         except native.Error as exc:
             self.report({"ERROR"}, f"Kagemusha: {exc}")
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Kagemusha: frame {frame} now starts from your pose ({take})")
+        self.report({"INFO"}, f"Kagemusha: frame {frame} now holds your pose ({take}); track again to use it")
         return {"FINISHED"}
 
 
