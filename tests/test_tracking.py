@@ -250,6 +250,8 @@ def test_the_track_passes_through_frames_posed_by_hand(native, captured, clip, t
     assert "track_key" in frame["quality"]["flags"]
     info = run("info", str(tmp_path / "keyed_tracked"))
     assert info.returncode == 0 and json.loads(info.stdout)["tracking"]["key_frames"] == [key]
+    refused = run("track", str(tmp_path / "keyed"), "-o", str(tmp_path / "refused"), "--key-reach", "0", "-q")
+    assert refused.returncode == 2 and "key reach" in refused.stderr and not (tmp_path / "refused").exists()
     set_joints = np.asarray(native.model_joints(fitted, keyed[1]["body_model"]))
     assert np.abs(keyed[2][key] - set_joints).max() < 1e-3  # exactly where it was set
     near = [i for i in range(key - 5, key + 6) if i in keyed[3]]

@@ -142,6 +142,7 @@ def _tracker_settings(args):
 
 def _track_options(args):
     options = {"smoothing": args.smoothing, "recovery": not args.no_recovery, "lost_iou": args.lost_iou,
+               "key_reach": args.key_reach,
                "settings": _tracker_settings(args), "fit_surface": not args.no_surface_fit,
                "fit_frame_surfaces": not args.no_frame_surfaces}
     if getattr(args, "no_keypoints", False):
@@ -566,6 +567,9 @@ def _add_track_arguments(p):
     p.add_argument("--smoothing", type=float, default=-1.0, metavar="FRAMES",
                    help="temporal smoothing, Gaussian sigma in frames (0: off; default: a fifteenth of a "
                         "second, 4 frames at 60 fps)")
+    p.add_argument("--key-reach", type=float, default=0.5, metavar="SECONDS",
+                   help="how far to either side a frame posed by hand (a key) bends the track to pass through "
+                        "it (default 0.5 s)")
     p.add_argument("--no-recovery", action="store_true",
                    help="do not re-initialise a lost track (by default it restarts on a confident initial "
                         "pose, or on any that fits the mask clearly better than the lost track)")

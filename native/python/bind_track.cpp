@@ -483,7 +483,7 @@ void bind_track(py::module_& m) {
          double lost_iou, const py::dict& settings, double work_person_size, bool refine_widths, bool use_detections,
          bool use_keypoint_poses, double keypoint_pose_confidence, bool fit_surface, const py::dict& surface,
          int surface_samples, bool fit_frame_surfaces, const py::dict& frame_surface, int keypoint_outvote,
-         const py::object& progress) {
+         double key_reach, const py::object& progress) {
         TrackingJobOptions o;
         o.take = take;
         o.output_take = output;
@@ -497,6 +497,7 @@ void bind_track(py::module_& m) {
         o.use_keypoint_poses = use_keypoint_poses;
         o.keypoint_pose_confidence = keypoint_pose_confidence;
         o.keypoint_outvote_frames = keypoint_outvote;
+        o.key_reach = key_reach;
         o.fit_surface = fit_surface;
         o.surface = surface_settings(surface);
         o.surface_samples = surface_samples;
@@ -513,6 +514,6 @@ void bind_track(py::module_& m) {
       py::arg("fit_surface") = true, py::arg("surface") = py::dict(),
       py::arg("surface_samples") = TrackingJobOptions{}.surface_samples, py::arg("fit_frame_surfaces") = true,
       py::arg("frame_surface") = py::dict(), py::arg("keypoint_outvote") = TrackingJobOptions{}.keypoint_outvote_frames,
-      py::arg("progress") = nullptr,
+      py::arg("key_reach") = TrackingJobOptions{}.key_reach, py::arg("progress") = nullptr,
       "Track a take from its confident initial poses; rewrites it (or writes output) and returns the summary.");
 }

@@ -566,6 +566,8 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCa
   Take take = read_take(o.take);
   if (take.frames.empty()) throw InputError(o.take.string() + ": the take has no frames");
   if (!std::isfinite(o.smoothing)) throw InputError("smoothing must be 0 (off) or a positive number of frames");
+  if (!(o.key_reach > 0.0 && std::isfinite(o.key_reach)))
+    throw InputError("key reach must be a positive number of seconds (how far a frame posed by hand bends the track)");
   const int anchor = choose_anchor_or_warn(take, o.take);
   const CameraModel& camera = take.camera;
   const BodyShape shape = take.body_model ? shape_from_json(*take.body_model, "body_model") : BodyShape::standard_adult();
