@@ -216,14 +216,13 @@ def test_keypoints_outvote_a_track_turned_round(native, captured, clip, tmp_path
 
 def test_the_track_passes_through_frames_posed_by_hand(native, captured, clip, tmp_path):
     """A frame posed by hand other than the anchor is a key: the track is bent to pass through it
-    exactly (the key's correction fades out over half a second to either side, so no jump), nearby
+    exactly (the key's correction fades out over its reach to either side, so no jump), nearby
     frames take the better pose, and frames beyond its reach keep the track as it was (on the far
-    side of the anchor). Here the key is the body model fitted to the ground truth's joints 15
-    frames from the anchor; the anchor is set by hand too (to its own initial pose)."""
+    side of the anchor). Here frame 30 is set by hand to its own initial pose (so it is the anchor
+    in both runs) and the key, frame 42, to the body model fitted to the ground truth's joints."""
     take, _ = captured
     manifest = native.read_take(take)
-    anchor = _captured_anchor(take)
-    first, key = sorted((anchor, anchor + 15 if anchor + 15 < 60 else anchor - 15))
+    first, key, reach_s = 30, 42, 0.25  # the anchor (set by hand to its own initial pose), the key, its reach
     truth = json.load(open(os.path.join(clip, "joints3d.json")))
     names = native.cmu_joint_names()
     true_joints = evaluation.select_joints(truth["frames"][key], truth["joints"], names)
@@ -238,7 +237,7 @@ def test_the_track_passes_through_frames_posed_by_hand(native, captured, clip, t
             native.set_take_frame_pose(source, key, fitted)
         # The width fit off: it learns from every frame, the key's too, and would move the far ones a little.
         report = native.track_take(source, output=source + "_tracked", refine_widths=False, fit_surface=False,
-                                   fit_frame_surfaces=False)
+                                   fit_frame_surfaces=False, key_reach=reach_s)
         tracked = native.read_take(source + "_tracked")
         joints = {f["index"]: np.asarray(native.model_joints(f["pose"], tracked["body_model"]))
                   for f in tracked["frames"] if f.get("pose")}
@@ -259,10 +258,11 @@ def test_the_track_passes_through_frames_posed_by_hand(native, captured, clip, t
         keyed[3][key], [round(keyed[3][i]) for i in near], [round(plain[3][i]) for i in near])
 
     def steps(joints, frames):  # the largest joint move between consecutive frames, mm
-        return [1000 * np.linalg.norm(joints[i] - joints[i - 1], axis=1).max() for i in frames if i - 1 in joints]
+        return [1000 * np.linalg.norm(joints[i] - joints[i - 1], axis=1).max() for i in frames
+                if i in joints and i - 1 in joints]
     around = range(key - 3, key + 4)
     assert max(steps(keyed[2], around)) <= max(steps(plain[2], around)) + 10  # no jump onto the key
-    reach = int(round(0.5 * manifest["fps"]))
+    reach = int(round(reach_s * manifest["fps"]))
     untouched = [i for i in plain[2] if abs(i - key) > reach and abs(i - first) > reach and (i - first) * (key - first) < 0]
     assert untouched and all(np.abs(keyed[2][i] - plain[2][i]).max() < 1e-4 for i in untouched)
 
