@@ -262,3 +262,13 @@ def _bl_info(init_file):
         if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", "") == "bl_info":
             return ast.literal_eval(node.value)
     raise AssertionError("no bl_info")
+
+
+def test_tracking_markers_name_the_frames_to_check():
+    """Anchor, keys and restarts where the frames are flagged so, and one "lost" where each run of lost
+    frames begins, in frame order (what the import puts on Blender's timeline)."""
+    from kagemusha.core import double
+    flags = {3: ["track_anchor", "init_manual"], 5: ["track_lost"], 6: ["track_lost"], 7: ["reinitialised"],
+             9: ["track_key", "init_manual"], 11: ["track_lost"]}
+    manifest = {"frames": [{"index": i, "quality": {"flags": flags.get(i, [])}} for i in range(12)]}
+    assert double.tracking_markers(manifest) == [(3, "anchor"), (5, "lost"), (7, "restart"), (9, "key"), (11, "lost")]

@@ -247,6 +247,7 @@ def test_the_track_passes_through_frames_posed_by_hand(native, captured, clip, t
     assert plain[0]["key_frames"] == [] and keyed[0]["key_frames"] == [key]
     frame = next(f for f in keyed[1]["frames"] if f["index"] == key)
     assert "track_key" in frame["quality"]["flags"]
+    assert {(first, "anchor"), (key, "key")} <= set(double.tracking_markers(keyed[1]))  # Blender's timeline
     info = run("info", str(tmp_path / "keyed_tracked"))
     assert info.returncode == 0 and json.loads(info.stdout)["tracking"]["key_frames"] == [key]
     refused = run("track", str(tmp_path / "keyed"), "-o", str(tmp_path / "refused"), "--key-reach", "0", "-q")

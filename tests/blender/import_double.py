@@ -52,6 +52,11 @@ posed = [f for f in manifest["frames"] if f.get("pose")]
 curve = arm.animation_data.action.fcurves.find('pose.bones["left_forearm"].rotation_quaternion', index=0)
 assert len(curve.keyframe_points) == len(posed), (len(curve.keyframe_points), len(posed))
 
+# The tracking marks on the timeline, once each however often the take is imported (it is again below).
+anchor = next(f["index"] for f in manifest["frames"] if "track_anchor" in f["quality"]["flags"])
+markers = [(m.frame, m.name) for m in bpy.context.scene.timeline_markers]
+assert markers.count((anchor, "anchor")) == 1, markers
+
 # The skinned mesh at FRAME against the native skinning of that frame's pose.
 bpy.context.scene.frame_set(frame)
 depsgraph = bpy.context.evaluated_depsgraph_get()
@@ -132,6 +137,9 @@ bpy.context.scene.kagemusha.camera_backdrop = "VIDEO"
 assert bpy.ops.kagemusha.import_take() == {"FINISHED"}
 backdrop = bpy.data.objects["KagemushaSourceCamera"].data.background_images[0]
 assert backdrop.source == "MOVIE_CLIP" and backdrop.clip is not None
+
+markers = [(m.frame, m.name) for m in bpy.context.scene.timeline_markers]
+assert markers.count((anchor, "anchor")) == 1, markers  # imported three times: still one
 
 # One undo step takes the whole import back.
 bpy.ops.ed.undo_push(message="after import")

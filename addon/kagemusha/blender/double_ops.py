@@ -182,6 +182,15 @@ def build_load(context, native, manifest):
     return obj
 
 
+def add_tracking_markers(scene, manifest):
+    """Timeline markers on the take's anchor, keys, restarts and lost stretches (double.tracking_markers),
+    replacing the ones an earlier import put there."""
+    for marker in [m for m in scene.timeline_markers if m.name in double.TRACKING_MARKER_NAMES]:
+        scene.timeline_markers.remove(marker)
+    for frame, name in double.tracking_markers(manifest):
+        scene.timeline_markers.new(name, frame=frame)
+
+
 class KAGEMUSHA_OT_import_take(bpy.types.Operator):
     bl_idname = "kagemusha.import_take"
     bl_label = "Import Take as Double"
@@ -213,6 +222,7 @@ class KAGEMUSHA_OT_import_take(bpy.types.Operator):
         scene = context.scene
         if len(frames):
             scene.frame_start, scene.frame_end = int(frames.min()), int(frames.max())
+        add_tracking_markers(scene, manifest)
         self.report({"INFO"}, "Kagemusha: imported %s: %d vertices, %d posed frames in %.1f s"
                     % (ARMATURE_NAME, len(mesh.data.vertices), len(frames), time.monotonic() - started))
         return {"FINISHED"}

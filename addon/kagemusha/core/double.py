@@ -220,3 +220,23 @@ def continuous_quaternions(quaternions):
         if np.dot(q[n], q[n - 1]) < 0:
             q[n] = -q[n]
     return q
+
+
+# The tracking stage's marks an artist checks first, as timeline markers: where the track started, the
+# keys set by hand, where it restarted, and where each stretch it lost begins.
+MARKER_OF_FLAG = (("track_anchor", "anchor"), ("track_key", "key"), ("reinitialised", "restart"))
+TRACKING_MARKER_NAMES = tuple(name for _, name in MARKER_OF_FLAG) + ("lost",)
+
+
+def tracking_markers(manifest):
+    """[(frame, name)] in frame order: "anchor", "key" and "restart" on the frames flagged so, and "lost"
+    on the first frame of every run of frames flagged track_lost."""
+    markers, was_lost = [], False
+    for f in manifest["frames"]:
+        flags = f["quality"]["flags"]
+        markers += [(f["index"], name) for flag, name in MARKER_OF_FLAG if flag in flags]
+        lost = "track_lost" in flags
+        if lost and not was_lost:
+            markers.append((f["index"], "lost"))
+        was_lost = lost
+    return markers
