@@ -344,7 +344,8 @@ def _tracking_summary(manifest, flagged):
     summary = stage["summary"]
     return {"tracked_frames": summary.get("frames"), "anchor_frame": summary.get("anchor_frame"),
             "lost_frames": flagged.get("track_lost", []), "reinitialised_frames": flagged.get("reinitialised", []),
-            "key_frames": flagged.get("track_key", []), "iou_mean": summary.get("iou_mean"), "frames_per_second": summary.get("frames_per_second")}
+            "key_frames": flagged.get("track_key", []), "iou_mean": summary.get("iou_mean"),
+            "frames_per_second": summary.get("frames_per_second")}
 
 
 def cmd_info(args):
