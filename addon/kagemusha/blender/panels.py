@@ -86,6 +86,7 @@ class KAGEMUSHA_PT_initial_pose(_NeedsNative, bpy.types.Panel):
         column.operator("kagemusha.add_body_model", icon="ARMATURE_DATA")
         column.operator("kagemusha.use_initial_pose", icon="CHECKMARK")
         layout.label(text="Pose the body model over the video, then use it.", icon="INFO")
+        layout.label(text="More frames posed so become keys the track passes through.")
 
 
 class KAGEMUSHA_PT_motion(_NeedsNative, bpy.types.Panel):
