@@ -36,6 +36,9 @@ const nlohmann::json* initial_record(const TakeFrame& f) {
   return source == "flow" ? nullptr : &*f.pose;
 }
 
+// A frame the user posed by hand (Blender's Initial Pose panel).
+bool hand_set(const TakeFrame& f) { return has_flag(f.quality, "init_manual") && initial_record(f) != nullptr; }
+
 bool usable_initial_pose(const TakeFrame& f) {
   return initial_record(f) && (has_flag(f.quality, "init_confident") || has_flag(f.quality, "init_manual"));
 }
@@ -44,7 +47,7 @@ bool usable_initial_pose(const TakeFrame& f) {
 // `any_pose`: also frames not marked confident (the best of a poor lot).
 int choose_anchor(const std::vector<TakeFrame>& frames, bool any_pose) {
   for (size_t i = 0; i < frames.size(); ++i)
-    if (has_flag(frames[i].quality, "init_manual") && initial_record(frames[i])) return static_cast<int>(i);
+    if (hand_set(frames[i])) return static_cast<int>(i);
   int best = -1;
   double best_confidence = -1.0;
   for (size_t i = 0; i < frames.size(); ++i) {
@@ -235,8 +238,6 @@ class DirectionalPass {
   bool lost_ = false;
   bool started_ = false;
 };
-
-bool hand_set(const TakeFrame& f) { return has_flag(f.quality, "init_manual") && initial_record(f) != nullptr; }
 
 BodyPose hand_set_pose(const TakeFrame& f, const CameraModel& camera) {
   return pose_world_to_camera(pose_from_json(*initial_record(f), "manual pose"), camera);
