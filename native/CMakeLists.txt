@@ -26,6 +26,7 @@ add_library(kagemusha_core STATIC
   src/silhouette/matte_import.cpp
   src/silhouette/contact_sheet.cpp
   src/silhouette/segmenter.cpp
+  src/silhouette/person_check.cpp
   src/keypoints/body_keypoints.cpp
   src/keypoints/keypoint_detector.cpp
   src/take/take.cpp

@@ -120,8 +120,9 @@ def test_converter_reproduces_the_installed_model(native, keypoint_model, tmp_pa
     for path in (keypoint_model, str(rebuilt)):
         net = cv2.dnn.readNetFromONNX(path)
         net.setInput(x)
-        outputs.append(net.forward("landmarks"))
-    assert np.array_equal(outputs[0], outputs[1])
+        outputs.append(net.forward(["landmarks", "segmentation"]))
+    for a, b in zip(*outputs):
+        assert np.array_equal(a, b)
 
 
 KARATE_CLIP = REPO / "build" / "test_cache" / "karate_30fps"

@@ -7,6 +7,8 @@ import shutil
 import numpy as np
 import pytest
 
+from conftest import require
+
 
 def test_version_and_build_info(native):
     assert native.__version__.count(".") == 2
@@ -217,3 +219,50 @@ def test_part_ends_say_which_way_the_feet_hands_and_head_point(native):
     turned = dict(rest, root_rotation=[0.0, np.pi, 0.0])
     j, e = (np.asarray(x) for x in native.model_part_ends(turned, shape)["left_foot"])
     assert (e - j)[2] < -0.1
+
+
+def _cam04_frame(shared_data, index):
+    import cv2
+    capture = cv2.VideoCapture(str(shared_data / "videos" / "pose2sim_single_cam04.mp4"))
+    capture.set(cv2.CAP_PROP_POS_FRAMES, index)
+    ok, frame = capture.read()
+    assert ok, "cannot read frame %d of pose2sim cam04" % index
+    return frame
+
+
+def _person_box(mask):
+    import cv2
+    return list(cv2.boundingRect(mask.astype(np.uint8)))
+
+
+def test_the_person_network_gives_back_the_back_the_segmenter_misses(native, shared_data):
+    """pose2sim cam04 seen from behind: ISNet (a salient-object network) leaves out the bare back and the head
+    in frame 90, not in frame 70; the keypoint network's person segmentation, checked in (quality mode's
+    person check), brings frame 90's mask up to frame 70's size, and adds little to a mask that was right
+    (docs/silhouettes.md)."""
+    require(bool(native.segmenter_model()), "the optional segmenter model is not installed (tools/setup_isnet.py)")
+    require(native.keypoint_model() is not None, "the keypoint model is not installed (tools/setup_keypoints.py)")
+    masks, checked, keypoints = {}, {}, {}
+    for index in (70, 90):
+        frame = _cam04_frame(shared_data, index)
+        # Where the person is, as the quality mode knows it from the subtraction: here from the network
+        # shown the whole frame.
+        rough = native.person_segmentation(frame, [0, 0, frame.shape[1], frame.shape[0]])
+        assert rough is not None and (rough > 0).sum() > 20000
+        box = _person_box(rough > 0)
+        masks[index] = native.segment_person(frame, box) >= 0.5
+        logits = native.person_segmentation(frame, box)
+        result = native.check_person(masks[index].astype(np.uint8) * 255, logits)
+        checked[index] = result["mask"] > 0
+        assert result["added_pixels"] == int((checked[index] & ~masks[index]).sum())
+        keypoints[index] = native.detect_keypoints(frame, box)
+    # Measured 2026-12-22: frame 90 54k -> 129k px, frame 70 125k -> 135k (the cap added).
+    assert masks[90].sum() < 0.6 * masks[70].sum(), "ISNet no longer misses the back: find another frame"
+    assert checked[90].sum() > 0.85 * checked[70].sum()
+    assert checked[70].sum() < 1.15 * masks[70].sum()
+    # The shoulders and the nose (the network's landmark head, not the segmentation the check used) lie in
+    # the checked mask, not all of them in ISNet's.
+    upper = [keypoints[90]["points"][native.keypoint_names().index(n)] for n in ("left_shoulder", "right_shoulder", "nose")]
+    inside = lambda mask: [bool(mask[int(round(y)), int(round(x))]) for x, y, _ in upper]  # noqa: E731
+    assert all(inside(checked[90])), inside(checked[90])
+    assert not all(inside(masks[90])), inside(masks[90])

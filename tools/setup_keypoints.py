@@ -20,8 +20,9 @@ What it does:
      made explicit the way TensorFlow pads), ADD, PAD, RESIZE_BILINEAR,
      MAX_POOL_2D, RESHAPE (of NHWC data: a transpose first), LOGISTIC; fused
      activations as Relu / Clip. Only the outputs kagemusha reads are kept:
-     "landmarks" (1x195), "world_landmarks" (1x117), "presence" (1x1); the
-     segmentation and heat-map heads are pruned.
+     "landmarks" (1x195), "world_landmarks" (1x117), "presence" (1x1) and
+     "segmentation" (1x1x256x256 person logits, which the silhouette stage's
+     quality mode checks its outline with); the heat-map head is pruned.
   3. Loads the result with cv2.dnn.readNetFromONNX and checks it: a blank
      input has no person (presence < 0.01).
   4. Writes <cache>/models/blazepose_landmark_heavy.onnx atomically, and
@@ -44,7 +45,14 @@ VERSION = "0.5.1675469404"
 TFLITE = "pose_landmark_heavy.tflite"
 MODEL_BASENAME = "blazepose_landmark_heavy"
 INPUT_SIZE = 256
-OUTPUTS = {"Identity": "landmarks", "Identity_4": "world_landmarks", "Identity_1": "presence"}
+OUTPUTS = {"Identity": "landmarks", "Identity_4": "world_landmarks", "Identity_1": "presence",
+           "Identity_2": "segmentation"}
+# What each output holds (written to the model's JSON; a JSON without "segmentation" is a model
+# converted before 2026-12-22, which is rebuilt).
+OUTPUT_CONTRACT = {"landmarks": "1x195: 39 x (x, y, z, visibility logit, presence logit), crop pixels",
+                   "world_landmarks": "1x117: 39 x (x, y, z) metres about the hips",
+                   "presence": "1x1: a person fills the crop, 0..1",
+                   "segmentation": "1x1x256x256: person logits over the crop (person where positive)"}
 
 # TensorFlow Lite builtin operator codes and tensor types used here.
 DEQUANTIZE, CONV_2D, DEPTHWISE_CONV_2D, ADD, PAD, RESIZE_BILINEAR, MAX_POOL_2D, RESHAPE, LOGISTIC = 6, 3, 4, 0, 34, 23, \
@@ -139,6 +147,11 @@ def same_padding(in_hw, kernel, stride, dilation):
         begin.append(total // 2)
         end.append(total - total // 2)
     return begin + end
+
+
+def nchw(shape):
+    """A TFLite (NHWC) tensor shape in the converted graph's NCHW order."""
+    return [shape[0], shape[3], shape[1], shape[2]] if len(shape) == 4 else list(shape)
 
 
 def to_onnx(tflite_path):
@@ -249,7 +262,7 @@ def to_onnx(tflite_path):
     graph = helper.make_graph(
         kept, MODEL_BASENAME,
         [helper.make_tensor_value_info("input", TensorProto.FLOAT, [1, 3, INPUT_SIZE, INPUT_SIZE])],
-        [helper.make_tensor_value_info(name(i), TensorProto.FLOAT, tensors[i]["shape"]) for i in kept_outputs],
+        [helper.make_tensor_value_info(name(i), TensorProto.FLOAT, nchw(tensors[i]["shape"])) for i in kept_outputs],
         [t for t in initialisers if t.name in used])
     return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 11)], producer_name="kagemusha setup_keypoints")
 
@@ -259,10 +272,21 @@ def check_with_opencv(path):
     import numpy as np
     net = cv2.dnn.readNetFromONNX(path)
     net.setInput(np.zeros((1, 3, INPUT_SIZE, INPUT_SIZE), np.float32))
-    landmarks, presence = net.forward(["landmarks", "presence"])
-    if landmarks.size != 195 or float(presence.ravel()[0]) > 0.01:
+    landmarks, presence, segmentation = net.forward(["landmarks", "presence", "segmentation"])
+    # (The segmentation of a crop without a person means nothing: kagemusha reads it only when
+    # the presence says a person is there.)
+    if landmarks.size != 195 or segmentation.size != INPUT_SIZE * INPUT_SIZE or float(presence.ravel()[0]) > 0.01:
         raise SystemExit("setup_keypoints: the converted model fails its check (blank input: presence %.3f)"
                          % float(presence.ravel()[0]))
+
+
+def is_current(target):
+    """The model is there and was converted with every output kagemusha reads."""
+    try:
+        info = json.load(open(os.path.splitext(target)[0] + ".json"))
+    except (OSError, ValueError):
+        return False
+    return os.path.isfile(target) and set(OUTPUT_CONTRACT) <= set(info.get("outputs", {}))
 
 
 def atomic_write(path, data):
@@ -280,9 +304,11 @@ def main(argv):
     args = parser.parse_args(argv)
     models = os.path.join(cache_dir(), "models")
     target = os.path.join(models, MODEL_BASENAME + ".onnx")
-    if os.path.isfile(target) and not args.force:
+    if is_current(target) and not args.force:
         log("setup_keypoints: %s is there (--force rebuilds it)" % target)
         return 0
+    if os.path.isfile(target) and not args.force:
+        log("setup_keypoints: %s lacks the person segmentation; converting it again" % target)
     os.makedirs(models, exist_ok=True)
     tflite = args.tflite
     if not tflite:
@@ -312,9 +338,7 @@ def main(argv):
             "licence": "Apache-2.0 (MediaPipe)", "sha256": hashlib.sha256(data).hexdigest(),
             "source_sha256": hashlib.sha256(open(tflite, "rb").read()).hexdigest(),
             "input": "1x3x256x256 RGB in 0..1, a square crop around the person",
-            "outputs": {"landmarks": "1x195: 39 x (x, y, z, visibility logit, presence logit), crop pixels",
-                        "world_landmarks": "1x117: 39 x (x, y, z) metres about the hips",
-                        "presence": "1x1: a person fills the crop, 0..1"}}
+            "outputs": OUTPUT_CONTRACT}
     atomic_write(os.path.join(models, MODEL_BASENAME + ".json"), (json.dumps(info, indent=1) + "\n").encode())
     log("setup_keypoints: wrote %s (%.1f MB)" % (target, len(data) / 1e6))
     return 0

@@ -72,6 +72,7 @@ def cmd_silhouettes(args):
         refine_boundary=not args.no_refine,
         segmenter_model=args.segmenter_model or "",
         key_frames=args.key_frames,
+        person_check=not args.no_person_check,
         progress=ProgressLine(not args.quiet),
     )
     for warning in report.get("warnings", []):
@@ -398,6 +399,9 @@ def build_parser():
                         "about 3 s a frame, needs the optional model)")
     p.add_argument("--segmenter-model", metavar="ONNX", help="segmenter model (default: the one setup_isnet.py made)")
     p.add_argument("--key-frames", type=int, default=12, metavar="N", help="segmented key frames in mode segment")
+    p.add_argument("--no-person-check", action="store_true",
+                   help="mode quality: do not check the outlines against the keypoint network's person "
+                        "segmentation (on by default where tools/setup_keypoints.py installed it)")
     p.add_argument("--work-size", type=int, default=480, metavar="PX", help="working resolution, longer side")
     p.add_argument("--no-refine", action="store_true", help="skip the full-resolution boundary refinement")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")

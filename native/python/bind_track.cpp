@@ -8,12 +8,16 @@
 #include <pybind11/stl.h>
 #include <pybind11/stl/filesystem.h>
 
+#include <cstring>
 #include <optional>
+
+#include <opencv2/imgproc.hpp>
 
 #include "bindings.h"
 #include "conversions.h"
 #include "kagemusha/initialise/initial_pose.h"
 #include "kagemusha/keypoints/keypoint_detector.h"
+#include "kagemusha/silhouette/person_check.h"
 #include "kagemusha/model/body_mesh.h"
 #include "kagemusha/model/joint_fit.h"
 #include "kagemusha/model/pose_prior.h"
@@ -472,6 +476,50 @@ void bind_track(py::module_& m) {
       },
       py::arg("image"), py::arg("box"), py::arg("model") = "",
       "2D keypoints of the person inside box [x, y, w, h] of a BGR frame: {presence, points: 33 x [x, y, visibility]}.");
+  m.def(
+      "person_segmentation",
+      [](const ImageArray& image, const std::vector<int>& box, const std::string& model) -> py::object {
+        if (box.size() != 4) throw py::value_error("box must be [x, y, width, height]");
+        const cv::Mat img = python::array_to_mat(image);
+        const auto path = model.empty() ? KeypointDetector::default_model() : std::optional<std::filesystem::path>(model);
+        if (!path) throw FileError("no keypoint model: run tools/setup_keypoints.py (or pass model=PATH)");
+        cv::Mat logits;
+        {
+          py::gil_scoped_release release;
+          logits = KeypointDetector(*path).person_logits(img, cv::Rect(box[0], box[1], box[2], box[3]));
+        }
+        if (logits.empty()) return py::none();
+        py::array_t<float> out({static_cast<py::ssize_t>(logits.rows), static_cast<py::ssize_t>(logits.cols)});
+        std::memcpy(out.mutable_data(), logits.ptr<float>(), logits.total() * sizeof(float));
+        return out;
+      },
+      py::arg("image"), py::arg("box"), py::arg("model") = "",
+      "The keypoint network's person segmentation for the person inside box [x, y, w, h] of a BGR frame: float32 "
+      "logits of the frame's size (person where positive; -100 outside the network's crop), or None when it sees "
+      "no person there.");
+  m.def(
+      "check_person",
+      [](const ImageArray& mask, const py::array_t<float, py::array::c_style | py::array::forcecast>& logits,
+         int radius) {
+        const cv::Mat m8 = python::array_to_mat(mask);
+        if (logits.ndim() != 2 || logits.shape(0) != m8.rows || logits.shape(1) != m8.cols)
+          throw py::value_error("logits must be HxW, the mask's size");
+        const cv::Mat l(m8.rows, m8.cols, CV_32F, const_cast<float*>(logits.data()));
+        PersonCheck c;
+        {
+          py::gil_scoped_release release;
+          const cv::Rect box = cv::boundingRect(m8);
+          c = check_person(m8, l.clone(), radius > 0 ? radius : person_check_radius(std::max(box.width, box.height)));
+        }
+        py::dict out;
+        out["mask"] = python::mat_to_array(c.mask);
+        out["added_pixels"] = c.added_pixels;
+        return out;
+      },
+      py::arg("mask"), py::arg("logits"), py::arg("radius") = 0,
+      "Mode quality's check of a mask against person_segmentation's logits (docs/silhouettes.md): thick regions "
+      "the network calls person that the mask lacks are added. radius 0: 1.5 % of the mask box's longer side. "
+      "Returns {mask, added_pixels}.");
   m.def("keypoint_names", []() {
     const auto& n = keypoint_names();
     return std::vector<std::string>(n.begin(), n.end());

@@ -1,6 +1,9 @@
 // kagemusha_native: the Python face of the C++ core, for the add-on, the CLI
 // and pytest. Long jobs release the GIL (Blender's UI stays responsive) and
 // report progress through a Python callable that may return False to cancel.
+#include <cstring>
+#include <optional>
+
 #include <pybind11/eigen.h>
 #include <pybind11/functional.h>
 #include <pybind11/pybind11.h>
@@ -138,7 +141,8 @@ SilhouetteJobOptions silhouette_options(const fs::path& video, const fs::path& o
                                         const std::string& clean_plate, const std::string& mattes,
                                         const std::string& calibration, const std::string& camera,
                                         const std::string& mode, int work_long_side, bool refine_boundary,
-                                        const std::string& segmenter_model, int key_frames, double min_difference) {
+                                        const std::string& segmenter_model, int key_frames, double min_difference,
+                                        bool person_check) {
   SilhouetteJobOptions o;
   o.video = video;
   o.output_take = output;
@@ -150,6 +154,7 @@ SilhouetteJobOptions silhouette_options(const fs::path& video, const fs::path& o
   o.params.refine_boundary = refine_boundary;
   o.segmenter_model = segmenter_model;
   o.key_frames = key_frames;
+  o.person_check = person_check;
   if (min_difference > 0) o.params.foreground.min_difference = static_cast<float>(min_difference);
   if (!calibration.empty()) {
     const auto cameras = read_calibration(calibration);
@@ -166,10 +171,10 @@ void bind_silhouettes(py::module_& m) {
       [](const fs::path& video, const fs::path& output, const std::string& frames, const std::string& clean_plate,
          const std::string& mattes, const std::string& calibration, const std::string& camera, const std::string& mode,
          int work_long_side, bool refine_boundary, const std::string& segmenter_model, int key_frames,
-         double min_difference, const py::object& progress) {
+         double min_difference, bool person_check, const py::object& progress) {
         const SilhouetteJobOptions o = silhouette_options(video, output, frames, clean_plate, mattes, calibration,
                                                           camera, mode, work_long_side, refine_boundary,
-                                                          segmenter_model, key_frames, min_difference);
+                                                          segmenter_model, key_frames, min_difference, person_check);
         const SilhouetteJobReport report =
             python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_silhouette_job(o, cb); });
         return json_to_python(report.to_json());
@@ -177,8 +182,32 @@ void bind_silhouettes(py::module_& m) {
       py::arg("video"), py::arg("output"), py::arg("frames") = "", py::arg("clean_plate") = "",
       py::arg("mattes") = "", py::arg("calibration") = "", py::arg("camera") = "", py::arg("mode") = "auto",
       py::arg("work_long_side") = 480, py::arg("refine_boundary") = true, py::arg("segmenter_model") = "",
-      py::arg("key_frames") = 12, py::arg("min_difference") = 0.0, py::arg("progress") = nullptr,
-      "Masks of the person in every frame, written as a new take folder. Returns a report dict.");
+      py::arg("key_frames") = 12, py::arg("min_difference") = 0.0, py::arg("person_check") = true,
+      py::arg("progress") = nullptr,
+      "Masks of the person in every frame, written as a new take folder. Returns a report dict. person_check: "
+      "mode quality checks each outline against the keypoint network's person segmentation, where installed.");
+  m.def(
+      "segment_person",
+      [](const py::array_t<uint8_t, py::array::c_style | py::array::forcecast>& image, const std::vector<int>& box,
+         const std::string& model) {
+        if (box.size() != 4) throw py::value_error("box must be [x, y, width, height]");
+        const cv::Mat img = python::array_to_mat(image);
+        const auto path = model.empty() ? Segmenter::default_model() : std::optional<fs::path>(model);
+        if (!path) throw FileError("no segmenter model: run tools/setup_isnet.py (or pass model=PATH)");
+        cv::Mat probability;
+        {
+          py::gil_scoped_release release;
+          // As the quality mode runs it: on a square 1.2 times the box's longer side, at 1024.
+          const cv::Rect crop = square_around(cv::Rect(box[0], box[1], box[2], box[3]), img.size(), 1.2);
+          probability = Segmenter(*path, 1024).probability(img, crop);
+        }
+        py::array_t<float> out({static_cast<py::ssize_t>(probability.rows), static_cast<py::ssize_t>(probability.cols)});
+        std::memcpy(out.mutable_data(), probability.ptr<float>(), probability.total() * sizeof(float));
+        return out;
+      },
+      py::arg("image"), py::arg("box"), py::arg("model") = "",
+      "The optional segmenter's (ISNet's) person probability for a BGR frame, as the quality mode runs it on a "
+      "square 1.2 times box [x, y, w, h]: float32, the frame's size, 0 outside the square.");
   m.def(
       "segmenter_model",
       [] {

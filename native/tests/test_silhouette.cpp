@@ -12,6 +12,7 @@
 #include "kagemusha/pipeline/silhouette_job.h"
 #include "kagemusha/silhouette/contact_sheet.h"
 #include "kagemusha/silhouette/matte_import.h"
+#include "kagemusha/silhouette/person_check.h"
 #include "kagemusha/silhouette/silhouette_extractor.h"
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/util/errors.h"
@@ -330,4 +331,64 @@ TEST(MatteImport, ReadsExrAlphaAndPngSequences) {
   ASSERT_EQ(pngs.size(), 3u);
   EXPECT_EQ(cv::countNonZero(read_matte(pngs[1], {w, h})), w * h);
   EXPECT_EQ(cv::countNonZero(read_matte(pngs[0], {w, h})), 0);
+}
+
+namespace {
+
+// A stick person: torso, head and two legs, as 0/255.
+cv::Mat stick_person(cv::Size size) {
+  cv::Mat m = cv::Mat::zeros(size, CV_8U);
+  cv::ellipse(m, {200, 150}, {45, 80}, 0, 0, 360, 255, cv::FILLED);  // torso
+  cv::circle(m, {200, 50}, 28, 255, cv::FILLED);                    // head
+  cv::line(m, {180, 220}, {165, 380}, 255, 30);                     // legs
+  cv::line(m, {220, 220}, {235, 380}, 255, 30);
+  return m;
+}
+
+}  // namespace
+
+TEST(PersonCheck, AddsAMissedTorsoAndLeavesTheOutlineAlone) {
+  const cv::Size size(400, 400);
+  const cv::Mat body = stick_person(size);
+  // The person network's view: the body with an edge 3 px off (coarse), sure of the rest.
+  cv::Mat coarse;
+  cv::dilate(body, coarse, cv::getStructuringElement(cv::MORPH_ELLIPSE, {7, 7}));
+  cv::Mat logits(size, CV_32F, cv::Scalar(-20.0f));
+  logits.setTo(10.0f, coarse);
+  // The salient-object mask: the legs only (the back not salient), and a mat beside the feet
+  // it took in; the network also calls a patch of floor away from the mask person.
+  cv::Mat mask = body.clone();
+  mask.rowRange(0, 225).setTo(0);
+  cv::rectangle(mask, cv::Rect(250, 340, 90, 50), 255, cv::FILLED);
+  logits(cv::Rect(20, 20, 60, 60)).setTo(10.0f);
+  ASSERT_LT(iou(mask, body), 0.5);
+
+  const PersonCheck check = check_person(mask, logits, person_check_radius(380));
+  EXPECT_GT(check.added_pixels, 15000);  // the torso and head
+  // The torso comes back with the network's coarse edge; the legs keep the mask's own.
+  cv::Mat without_mat = check.mask.clone();
+  without_mat(cv::Rect(250, 340, 90, 50)).setTo(0);
+  EXPECT_GT(iou(without_mat, body), 0.9);  // the torso's edge is the network's, 3 px out
+  const cv::Rect legs(0, 240, 400, 90);    // above the mat
+  EXPECT_EQ(cv::countNonZero(check.mask(legs) != body(legs)), 0);
+  // What the mask took in stays (the check only adds); what does not touch the person is not added.
+  EXPECT_GT(check.mask.at<uchar>(370, 320), 0);
+  EXPECT_EQ(check.mask.at<uchar>(50, 50), 0);
+}
+
+TEST(PersonCheck, AgreesWithAGoodMaskAndRefusesMismatchedInput) {
+  const cv::Size size(400, 400);
+  const cv::Mat body = stick_person(size);
+  cv::Mat coarse;
+  cv::erode(body, coarse, cv::getStructuringElement(cv::MORPH_ELLIPSE, {5, 5}));  // the network 2 px inside
+  cv::Mat logits(size, CV_32F, cv::Scalar(-20.0f));
+  logits.setTo(10.0f, coarse);
+  const PersonCheck check = check_person(body, logits, person_check_radius(380));
+  EXPECT_EQ(check.added_pixels, 0);
+  // The 2-px rim the network disowns stays: the check never takes away.
+  EXPECT_EQ(cv::countNonZero(check.mask != body), 0);
+  EXPECT_THROW(check_person(body, cv::Mat(200, 200, CV_32F, cv::Scalar(0.0f)), 6), InputError);
+  EXPECT_THROW(check_person(body, logits, 0), InputError);
+  EXPECT_EQ(person_check_radius(40), 2);
+  EXPECT_EQ(person_check_radius(1000), 15);
 }

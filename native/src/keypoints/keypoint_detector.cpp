@@ -19,8 +19,34 @@ constexpr int kInputSize = 256;
 constexpr int kValuesPerLandmark = 5;  // x, y, z, visibility logit, presence logit
 constexpr int kNetworkLandmarks = 39;  // 33 body points + 6 the tracker of the original uses for its crop
 constexpr double kCropScale = 1.25;
+constexpr const char* kSegmentationOutput = "segmentation";
+constexpr float kOutsideCropLogit = -100.0f;
+constexpr float kMinPresence = 0.5f;
 
 double sigmoid(double x) { return 1.0 / (1.0 + std::exp(-x)); }
+
+// The network's input: a square 1.25 times the box's long side around its centre, at
+// 256 x 256. By an affine warp rather than a sub-image: near the frame's edge the square
+// reaches outside it, and the network wants the person centred.
+struct Crop {
+  double scale, ox, oy;
+  cv::Mat warp() const { return (cv::Mat_<double>(2, 3) << scale, 0, ox, 0, scale, oy); }
+};
+
+Crop crop_of(const cv::Rect& person_box) {
+  const double side = kCropScale * std::max(person_box.width, person_box.height);
+  const double scale = kInputSize / side;
+  const double cx = person_box.x + 0.5 * person_box.width, cy = person_box.y + 0.5 * person_box.height;
+  return {scale, 0.5 * kInputSize - scale * cx, 0.5 * kInputSize - scale * cy};
+}
+
+cv::Mat network_input(const cv::Mat& frame_bgr, const cv::Rect& person_box, const Crop& c) {
+  if (frame_bgr.empty() || frame_bgr.type() != CV_8UC3) throw InputError("keypoints need an 8-bit BGR frame");
+  if (person_box.area() <= 0) throw InputError("keypoints need a non-empty person box");
+  cv::Mat crop;
+  cv::warpAffine(frame_bgr, crop, c.warp(), cv::Size(kInputSize, kInputSize), cv::INTER_AREA, cv::BORDER_CONSTANT);
+  return cv::dnn::blobFromImage(crop, 1.0 / 255.0, cv::Size(), cv::Scalar(), /*swapRB=*/true, false);
+}
 
 }  // namespace
 
@@ -36,18 +62,9 @@ KeypointDetector::~KeypointDetector() = default;
 KeypointDetector::KeypointDetector(KeypointDetector&&) noexcept = default;
 
 BodyKeypoints KeypointDetector::detect(const cv::Mat& frame_bgr, const cv::Rect& person_box) const {
-  if (frame_bgr.empty() || frame_bgr.type() != CV_8UC3) throw InputError("keypoints need an 8-bit BGR frame");
-  if (person_box.area() <= 0) throw InputError("keypoints need a non-empty person box");
-  // The crop by an affine warp rather than a sub-image: near the frame's edge
-  // the square reaches outside it, and the network wants the person centred.
-  const double side = kCropScale * std::max(person_box.width, person_box.height);
-  const double scale = kInputSize / side;
-  const double cx = person_box.x + 0.5 * person_box.width, cy = person_box.y + 0.5 * person_box.height;
-  const double ox = 0.5 * kInputSize - scale * cx, oy = 0.5 * kInputSize - scale * cy;
-  const cv::Mat warp = (cv::Mat_<double>(2, 3) << scale, 0, ox, 0, scale, oy);
-  cv::Mat crop;
-  cv::warpAffine(frame_bgr, crop, warp, cv::Size(kInputSize, kInputSize), cv::INTER_AREA, cv::BORDER_CONSTANT);
-  const cv::Mat blob = cv::dnn::blobFromImage(crop, 1.0 / 255.0, cv::Size(), cv::Scalar(), /*swapRB=*/true, false);
+  const Crop c = crop_of(person_box);
+  const double scale = c.scale, ox = c.ox, oy = c.oy;
+  const cv::Mat blob = network_input(frame_bgr, person_box, c);
   impl_->net.setInput(blob, "input");
   std::vector<cv::Mat> outputs;
   impl_->net.forward(outputs, std::vector<cv::String>{"landmarks", "presence", "world_landmarks"});
@@ -67,6 +84,31 @@ BodyKeypoints KeypointDetector::detect(const cv::Mat& frame_bgr, const cv::Rect&
     out.world[static_cast<size_t>(i)] = Eigen::Vector3d(w[3 * i], w[3 * i + 1], w[3 * i + 2]);
   out.has_world = true;
   return out;
+}
+
+bool KeypointDetector::has_person_segmentation() const {
+  const std::vector<cv::String> names = impl_->net.getLayerNames();
+  return std::find(names.begin(), names.end(), cv::String(kSegmentationOutput)) != names.end();
+}
+
+cv::Mat KeypointDetector::person_logits(const cv::Mat& frame_bgr, const cv::Rect& person_box) const {
+  if (!has_person_segmentation())
+    throw FormatError("keypoint model", "", "it has no person segmentation: run tools/setup_keypoints.py --force");
+  const Crop c = crop_of(person_box);
+  impl_->net.setInput(network_input(frame_bgr, person_box, c), "input");
+  std::vector<cv::Mat> outputs;
+  impl_->net.forward(outputs, std::vector<cv::String>{kSegmentationOutput, "presence"});
+  if (outputs.size() != 2 || outputs[0].total() != static_cast<size_t>(kInputSize) * kInputSize ||
+      outputs[1].total() != 1)
+    throw FormatError("keypoint model", "", "unexpected segmentation shape (is it tools/setup_keypoints.py's model?)");
+  // Without a person in the crop the segmentation means nothing (MediaPipe reads it only then).
+  if (outputs[1].ptr<float>()[0] < kMinPresence) return cv::Mat();
+  const cv::Mat logits(kInputSize, kInputSize, CV_32F, outputs[0].ptr<float>());
+  // Back into the frame; what the crop does not cover is not the person.
+  cv::Mat frame_logits;
+  cv::warpAffine(logits, frame_logits, c.warp(), frame_bgr.size(), cv::INTER_LINEAR | cv::WARP_INVERSE_MAP,
+                 cv::BORDER_CONSTANT, cv::Scalar(kOutsideCropLogit));
+  return frame_logits;
 }
 
 std::optional<fs::path> KeypointDetector::default_model() {

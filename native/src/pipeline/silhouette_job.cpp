@@ -18,8 +18,10 @@
 #include "kagemusha/acquire/decoded_frame_reader.h"
 #include "kagemusha/acquire/reference_frame_sampler.h"
 #include "kagemusha/acquire/video_source.h"
+#include "kagemusha/keypoints/keypoint_detector.h"
 #include "kagemusha/silhouette/contact_sheet.h"
 #include "kagemusha/silhouette/matte_import.h"
+#include "kagemusha/silhouette/person_check.h"
 #include "kagemusha/silhouette/segmenter.h"
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/util/atomic_file.h"
@@ -643,6 +645,25 @@ void outline_with_segmenter(Segmenter& segmenter, const cv::Mat& frame, const Ba
   r.area_fraction = cv::countNonZero(outlined) / static_cast<double>(outlined.total());
 }
 
+// Mode quality's second opinion (silhouette/person_check.h): the keypoint network's person
+// segmentation, on the square it would take for the keypoints around this outline, last
+// frame's and the subtraction's person (so a frame whose outline lost the upper body still
+// shows the network all of it). Returns whether it changed the mask by more than 0.5 %.
+bool check_with_person_network(const KeypointDetector& network, const cv::Mat& frame, const cv::Rect& last_outline,
+                               const cv::Rect& subtracted_box, SilhouetteResult& r) {
+  if (!r.found || r.box.empty()) return false;
+  const cv::Rect around = (r.box | subtracted_box | last_outline) & cv::Rect(0, 0, frame.cols, frame.rows);
+  const cv::Mat logits = network.person_logits(frame, around);
+  if (logits.empty()) return false;  // the network sees no person there: no opinion
+  const PersonCheck check = check_person(r.mask, logits, person_check_radius(std::max(around.width, around.height)));
+  const int before = std::max(1, cv::countNonZero(r.mask));
+  if (check.added_pixels == 0) return false;
+  r.mask = check.mask;
+  r.box = cv::boundingRect(r.mask);
+  r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
+  return check.added_pixels > 0.005 * before;
+}
+
 // A contact-sheet tile kept small: the sheet shows frames 270 px high, so
 // there is no need to hold a dozen full-resolution frames until the end.
 ContactSheetTile sheet_tile(const cv::Mat& frame, const cv::Mat& mask, std::string label) {
@@ -667,12 +688,13 @@ FrameQuality quality_of(const SilhouetteResult& r) {
   return q;
 }
 
-nlohmann::json settings_json(const SilhouetteJobOptions& o, const std::string& mode_used) {
+nlohmann::json settings_json(const SilhouetteJobOptions& o, const std::string& mode_used, bool person_checked) {
   return {{"mode_requested", o.mode},
           {"mode_used", mode_used},
           {"clean_plate", o.clean_plate.string()},
           {"mattes", o.mattes},
           {"key_frames", o.key_frames},
+          {"person_check", person_checked},
           {"median_samples", o.median_samples},
           {"work_long_side", o.params.work_long_side},
           {"threshold_sigmas", o.params.foreground.threshold_sigmas},
@@ -714,6 +736,8 @@ nlohmann::json SilhouetteJobReport::to_json() const {
           {"frames_without_person", frames_without_person},
           {"frames_with_second_person", frames_with_second_person},
           {"mean_mask_area", mean_mask_area},
+          {"person_check", person_check},
+          {"frames_corrected_by_person_network", frames_corrected_by_person_network},
           {"warnings", warnings}};
 }
 
@@ -790,6 +814,22 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
   const cv::Size frame_size(video.info().width, video.info().height);
   Take take = new_take(o, video, range);
   SilhouetteJobReport rep;
+  // Quality mode checks its outline with the keypoint network's person segmentation, where installed.
+  std::optional<KeypointDetector> person_network;
+  if (outline_every_frame && o.person_check) {
+    const std::optional<fs::path> keypoint_model =
+        o.keypoint_model.empty() ? KeypointDetector::default_model() : std::optional<fs::path>(o.keypoint_model);
+    if (keypoint_model && fs::is_regular_file(*keypoint_model)) person_network.emplace(*keypoint_model);
+    if (person_network && !person_network->has_person_segmentation()) {
+      person_network.reset();
+      rep.warnings.push_back("the keypoint model has no person segmentation to check the outlines with: run "
+                             "tools/setup_keypoints.py once more");
+    } else if (!person_network) {
+      rep.warnings.push_back("outlines not checked against a person segmentation: the keypoint model is not "
+                             "installed (tools/setup_keypoints.py)");
+    }
+  }
+  rep.person_check = person_network.has_value();
   report_progress(progress, 0.0, "reading " + o.video.filename().string());
 
   // While the background is sampled (a decode on one core), the other core
@@ -986,9 +1026,16 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
             }
           }
           if (grown) r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());
-          if (outline_every_frame)
+          if (outline_every_frame) {
+            const cv::Rect subtracted_box = r.box, previous_outline = last_outline;
             outline_with_segmenter(loaded_segmenter(), frame, *background, !o.clean_plate.empty(),
                                    o.params.foreground, last_outline, r);
+            if (person_network &&
+                check_with_person_network(*person_network, frame, previous_outline, subtracted_box, r)) {
+              ++rep.frames_corrected_by_person_network;
+              last_outline = r.box;
+            }
+          }
         }
         const int index = range.begin + i;
         auto tw = Clock::now();
@@ -1030,7 +1077,7 @@ SilhouetteJobReport run_silhouette_job(const SilhouetteJobOptions& o, const Prog
     TakeStage stage;
     stage.name = "silhouettes";
     stage.software_version = kVersion;
-    stage.settings = settings_json(o, rep.mode_used);
+    stage.settings = settings_json(o, rep.mode_used, rep.person_check);
     stage.seconds = rep.seconds;
     stage.finished_utc = utc_now_iso8601();
     stage.summary = rep.to_json();

@@ -33,6 +33,13 @@ class KeypointDetector {
   // box's long side around its centre, scaled to 256 x 256.
   BodyKeypoints detect(const cv::Mat& frame_bgr, const cv::Rect& person_box) const;
 
+  // The network's person segmentation for the same crop, as logits (CV_32F, the frame's
+  // size; outside the crop -100): person where positive; empty when the network sees no
+  // person in the crop (presence < 0.5). Models converted before 2026-12-22 lack it
+  // (`has_person_segmentation`); this then throws FormatError.
+  bool has_person_segmentation() const;
+  cv::Mat person_logits(const cv::Mat& frame_bgr, const cv::Rect& person_box) const;
+
   // $KAGEMUSHA_KEYPOINT_MODEL (empty: none), else
   // ${KAGEMUSHA_CACHE:-~/.cache/kagemusha}/models/blazepose_landmark_heavy.onnx, if it exists.
   static std::optional<std::filesystem::path> default_model();

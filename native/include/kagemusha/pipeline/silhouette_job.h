@@ -29,6 +29,10 @@ struct SilhouetteJobOptions {
   std::string mode = "auto";
   std::filesystem::path segmenter_model;  // "" = Segmenter::default_model()
   int key_frames = 12;                    // segmented frames in mode "segment"
+  // Mode "quality": check each outline against the keypoint network's person segmentation
+  // (silhouette/person_check.h) when that model is installed.
+  bool person_check = true;
+  std::filesystem::path keypoint_model;   // "" = KeypointDetector::default_model()
   int median_samples = 31;             // frames sampled for the temporal median
   int contact_sheet_tiles = 12;
   SilhouetteParams params;
@@ -43,6 +47,8 @@ struct SilhouetteJobReport {
   int frames_without_person = 0;
   int frames_with_second_person = 0;
   double mean_mask_area = 0.0;
+  bool person_check = false;             // mode quality's outlines were checked by the keypoint network
+  int frames_corrected_by_person_network = 0;  // ... and this many frames changed by more than 0.5 %
   std::vector<std::string> warnings;
   nlohmann::json to_json() const;
 };
