@@ -522,26 +522,6 @@ std::vector<KeyFrame> segment_key_frames(VideoSource& video, FrameRange range, c
   return segmented;
 }
 
-cv::Mat pieces_touching(const cv::Mat& pieces, const cv::Mat& anchor) {
-  cv::Mat labels;
-  const int n = cv::connectedComponents(pieces, labels, 8, CV_32S);
-  std::vector<uchar> keep(static_cast<size_t>(n), 0);
-  for (int y = 0; y < labels.rows; ++y) {
-    const int* l = labels.ptr<int>(y);
-    const uchar* a = anchor.ptr<uchar>(y);
-    for (int x = 0; x < labels.cols; ++x)
-      if (l[x] > 0 && a[x]) keep[static_cast<size_t>(l[x])] = 1;
-  }
-  cv::Mat out = cv::Mat::zeros(pieces.size(), CV_8U);
-  for (int y = 0; y < labels.rows; ++y) {
-    const int* l = labels.ptr<int>(y);
-    uchar* o = out.ptr<uchar>(y);
-    for (int x = 0; x < labels.cols; ++x)
-      if (keep[static_cast<size_t>(l[x])] && l[x] > 0) o[x] = 255;
-  }
-  return out;
-}
-
 cv::Mat body_hull(const cv::Mat& mask) {
   std::vector<cv::Point> points;
   cv::findNonZero(mask, points);

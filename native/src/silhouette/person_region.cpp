@@ -113,4 +113,24 @@ PersonSelection select_person(const cv::Mat& mask, const std::optional<cv::Rect>
   return result;
 }
 
+cv::Mat pieces_touching(const cv::Mat& pieces, const cv::Mat& anchor) {
+  cv::Mat labels;
+  const int n = cv::connectedComponents(pieces, labels, 8, CV_32S);
+  std::vector<uchar> keep(static_cast<size_t>(n), 0);
+  for (int y = 0; y < labels.rows; ++y) {
+    const int* l = labels.ptr<int>(y);
+    const uchar* a = anchor.ptr<uchar>(y);
+    for (int x = 0; x < labels.cols; ++x)
+      if (l[x] > 0 && a[x]) keep[static_cast<size_t>(l[x])] = 1;
+  }
+  cv::Mat out = cv::Mat::zeros(pieces.size(), CV_8U);
+  for (int y = 0; y < labels.rows; ++y) {
+    const int* l = labels.ptr<int>(y);
+    uchar* o = out.ptr<uchar>(y);
+    for (int x = 0; x < labels.cols; ++x)
+      if (l[x] > 0 && keep[static_cast<size_t>(l[x])]) o[x] = 255;
+  }
+  return out;
+}
+
 }  // namespace kagemusha

@@ -31,6 +31,10 @@ cv::Mat clean_mask(const cv::Mat& binary, const RegionParams& params);
 // Fill holes fully enclosed by foreground (the background flood-filled from the border).
 void fill_holes(cv::Mat& mask);
 
+// The connected pieces (8-connected) of `pieces` (CV_8U, 0 / non-zero) that have at least one
+// pixel where `anchor` (CV_8U, same size) is non-zero, as 0/255.
+cv::Mat pieces_touching(const cv::Mat& pieces, const cv::Mat& anchor);
+
 // Choose the person among the connected components of `mask`. With
 // `previous_box` the component that overlaps it most wins (temporal
 // consistency); without, the largest one.
