@@ -41,8 +41,9 @@ class KagemushaSceneSettings(bpy.types.PropertyGroup):
         items=(("auto", "Auto", "Background subtraction when the person moves about; for someone who stays on one "
                                 "spot the learned segmenter on key frames (optional model) or colour propagation"),
                ("fast", "Fast", "Background subtraction only (median background or the clean plate)"),
-               ("quality", "Quality", "The learned segmenter outlines every frame (best masks, about 3 s a frame; "
-                                      "needs the optional model from tools/setup_isnet.py)")),
+               ("quality", "Quality", "The learned segmenter outlines every frame, and the keypoint network's "
+                                      "person segmentation adds back body parts it left out (best masks, about "
+                                      "3 s a frame; needs the optional model from tools/setup_isnet.py)")),
         default="auto")
     smoothing: bpy.props.FloatProperty(
         name="Smoothing", description="Temporal smoothing of the tracked motion, Gaussian sigma in frames "
