@@ -189,6 +189,23 @@ def test_quality_mode_outlines_the_person_better_than_fast_mode(native, walk_cli
     # Measured here: 0.82 fast, 0.92 quality (a person 130 px tall: every edge pixel counts).
     assert iou_quality > 0.9, (iou_fast, iou_quality)
     assert iou_quality > iou_fast + 0.05, (iou_fast, iou_quality)
+    # Its outlines were checked by the keypoint network where that is installed (docs/silhouettes.md).
+    assert quality["person_check"] == (native.keypoint_model() is not None)
+
+
+def test_the_person_check_can_be_turned_off(repo_root, native, walk_clip, tmp_path):
+    import subprocess
+    import sys
+    require(bool(native.segmenter_model()), "the optional segmenter model is not installed (tools/setup_isnet.py)")
+    video, plate = os.path.join(walk_clip, "cam1.mp4"), os.path.join(walk_clip, "cam1_plate.png")
+    result = subprocess.run([sys.executable, str(repo_root / "kagemusha"), "silhouettes", video, "-o", tmp_path / "t",
+                             "--frames", "20:22", "--clean-plate", plate, "--mode", "quality", "--no-person-check",
+                             "-q"], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["person_check"] is False and report["frames_corrected_by_person_network"] == 0
+    stage = [s for s in native.read_take(tmp_path / "t")["stages"] if s["name"] == "silhouettes"][-1]
+    assert stage["settings"]["person_check"] is False
 
 
 def test_quality_mode_without_the_model_says_how_to_get_it(native, walk_clip, tmp_path):
