@@ -7,7 +7,8 @@ initial pose and the tracker use it when it is there. Neither the download nor
 the converted model is ever committed.
 
 What it does:
-  1. npm install --prefix <cache>/npm @mediapipe/pose@0.5.1675469404
+  1. npm install --prefix <cache>/npm @mediapipe/pose@0.5.1675469404 (not again
+     when that version is already in the cache: converting again needs no network)
      (Apache-2.0; the package ships the landmark network in three sizes; kagemusha
      converts the largest, pose_landmark_heavy.tflite: on the ground-truth clips its
      3D guesses, fitted onto the body model, are 6-10 % nearer the truth than
@@ -280,6 +281,14 @@ def check_with_opencv(path):
                          % float(presence.ravel()[0]))
 
 
+def package_version(prefix):
+    """The version of the npm package fetched into `prefix`, or None."""
+    try:
+        return json.load(open(os.path.join(prefix, "node_modules", *PACKAGE.split("/"), "package.json"))).get("version")
+    except (OSError, ValueError):
+        return None
+
+
 def is_current(target):
     """The model is there and was converted with every output kagemusha reads."""
     try:
@@ -311,15 +320,18 @@ def main(argv):
         log("setup_keypoints: %s lacks the person segmentation; converting it again" % target)
     os.makedirs(models, exist_ok=True)
     tflite = args.tflite
+    prefix = os.path.join(cache_dir(), "npm")
+    cached = os.path.join(prefix, "node_modules", *PACKAGE.split("/"), TFLITE)
+    if not tflite and os.path.isfile(cached) and package_version(prefix) == VERSION:
+        tflite = cached  # fetched before: converting again needs no network
     if not tflite:
-        prefix = os.path.join(cache_dir(), "npm")
         log("setup_keypoints: npm install %s@%s" % (PACKAGE, VERSION))
         try:
             subprocess.run(["npm", "install", "--no-audit", "--no-fund", "--prefix", prefix, "%s@%s" % (PACKAGE, VERSION)],
                            check=True, stdout=subprocess.DEVNULL)
         except (OSError, subprocess.CalledProcessError) as e:
             raise SystemExit("setup_keypoints: npm could not fetch %s (%s); kagemusha runs without keypoints" % (PACKAGE, e))
-        tflite = os.path.join(prefix, "node_modules", *PACKAGE.split("/"), TFLITE)
+        tflite = cached
     if not os.path.isfile(tflite):
         raise SystemExit("setup_keypoints: %s is missing" % tflite)
     model = to_onnx(tflite)
