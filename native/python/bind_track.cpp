@@ -8,7 +8,6 @@
 #include <pybind11/stl.h>
 #include <pybind11/stl/filesystem.h>
 
-#include <cstring>
 #include <optional>
 
 #include <opencv2/imgproc.hpp>
@@ -39,6 +38,13 @@ using kagemusha::python::python_to_json;
 namespace {
 
 using ImageArray = py::array_t<uint8_t, py::array::c_style | py::array::forcecast>;
+
+// `model`, or the installed keypoint model when it is "" (FileError when there is none).
+std::filesystem::path keypoint_model_path(const std::string& model) {
+  if (!model.empty()) return model;
+  if (const auto found = KeypointDetector::default_model()) return *found;
+  throw FileError("no keypoint model: run tools/setup_keypoints.py (or pass model=PATH)");
+}
 
 PartPointTarget part_point_target(const py::dict& d) {
   for (const char* key : {"part", "local", "target"})
@@ -440,13 +446,7 @@ void bind_track(py::module_& m) {
         KeypointJobOptions o;
         o.take = take;
         o.output_take = output;
-        if (!model.empty()) {
-          o.model = model;
-        } else if (const auto found = KeypointDetector::default_model()) {
-          o.model = *found;
-        } else {
-          throw FileError("no keypoint model: run tools/setup_keypoints.py (or pass model=PATH)");
-        }
+        o.model = keypoint_model_path(model);
         const KeypointJobReport r =
             python::run_without_gil(progress, [&](const ProgressCallback& cb) { return run_keypoint_job(o, cb); });
         return json_to_python(r.to_json());
@@ -465,12 +465,11 @@ void bind_track(py::module_& m) {
       [](const ImageArray& image, const std::vector<int>& box, const std::string& model) {
         if (box.size() != 4) throw py::value_error("box must be [x, y, width, height]");
         const cv::Mat img = python::array_to_mat(image);
-        const auto path = model.empty() ? KeypointDetector::default_model() : std::optional<std::filesystem::path>(model);
-        if (!path) throw FileError("no keypoint model: run tools/setup_keypoints.py (or pass model=PATH)");
+        const std::filesystem::path path = keypoint_model_path(model);
         BodyKeypoints k;
         {
           py::gil_scoped_release release;
-          k = KeypointDetector(*path).detect(img, cv::Rect(box[0], box[1], box[2], box[3]));
+          k = KeypointDetector(path).detect(img, cv::Rect(box[0], box[1], box[2], box[3]));
         }
         return json_to_python(keypoints_to_json(k));
       },
@@ -481,17 +480,14 @@ void bind_track(py::module_& m) {
       [](const ImageArray& image, const std::vector<int>& box, const std::string& model) -> py::object {
         if (box.size() != 4) throw py::value_error("box must be [x, y, width, height]");
         const cv::Mat img = python::array_to_mat(image);
-        const auto path = model.empty() ? KeypointDetector::default_model() : std::optional<std::filesystem::path>(model);
-        if (!path) throw FileError("no keypoint model: run tools/setup_keypoints.py (or pass model=PATH)");
+        const std::filesystem::path path = keypoint_model_path(model);
         cv::Mat logits;
         {
           py::gil_scoped_release release;
-          logits = KeypointDetector(*path).person_logits(img, cv::Rect(box[0], box[1], box[2], box[3]));
+          logits = KeypointDetector(path).person_logits(img, cv::Rect(box[0], box[1], box[2], box[3]));
         }
         if (logits.empty()) return py::none();
-        py::array_t<float> out({static_cast<py::ssize_t>(logits.rows), static_cast<py::ssize_t>(logits.cols)});
-        std::memcpy(out.mutable_data(), logits.ptr<float>(), logits.total() * sizeof(float));
-        return out;
+        return python::float_mat_to_array(logits);
       },
       py::arg("image"), py::arg("box"), py::arg("model") = "",
       "The keypoint network's person segmentation for the person inside box [x, y, w, h] of a BGR frame: float32 "

@@ -60,6 +60,15 @@ py::array_t<uint8_t> mat_to_array(const cv::Mat& mat) {
   return out;
 }
 
+py::array_t<float> float_mat_to_array(const cv::Mat& mat) {
+  CV_Assert(mat.type() == CV_32F);
+  py::array_t<float> out({static_cast<py::ssize_t>(mat.rows), static_cast<py::ssize_t>(mat.cols)});
+  const size_t row_bytes = static_cast<size_t>(mat.cols) * sizeof(float);
+  auto* dst = reinterpret_cast<uint8_t*>(out.mutable_data());
+  for (int y = 0; y < mat.rows; ++y) std::memcpy(dst + y * row_bytes, mat.ptr(y), row_bytes);
+  return out;
+}
+
 cv::Mat array_to_mat(const py::array_t<uint8_t, py::array::c_style | py::array::forcecast>& array) {
   if (array.ndim() != 2 && !(array.ndim() == 3 && array.shape(2) == 3))
     throw py::value_error("expected an HxW or HxWx3 uint8 image, got shape with ndim " + std::to_string(array.ndim()));

@@ -17,6 +17,8 @@ nlohmann::json python_to_json(const pybind11::handle& value);
 
 // 8-bit images: HxW (grey) or HxWx3 (BGR), always copied.
 pybind11::array_t<uint8_t> mat_to_array(const cv::Mat& mat);
+// A single-channel float image (HxW float32), copied.
+pybind11::array_t<float> float_mat_to_array(const cv::Mat& mat);
 cv::Mat array_to_mat(const pybind11::array_t<uint8_t, pybind11::array::c_style | pybind11::array::forcecast>& array);
 
 // A job's progress callback that calls a Python callable progress(fraction,

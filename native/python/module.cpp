@@ -1,7 +1,6 @@
 // kagemusha_native: the Python face of the C++ core, for the add-on, the CLI
 // and pytest. Long jobs release the GIL (Blender's UI stays responsive) and
 // report progress through a Python callable that may return False to cancel.
-#include <cstring>
 #include <optional>
 
 #include <pybind11/eigen.h>
@@ -201,9 +200,7 @@ void bind_silhouettes(py::module_& m) {
           const cv::Rect crop = square_around(cv::Rect(box[0], box[1], box[2], box[3]), img.size(), 1.2);
           probability = Segmenter(*path, 1024).probability(img, crop);
         }
-        py::array_t<float> out({static_cast<py::ssize_t>(probability.rows), static_cast<py::ssize_t>(probability.cols)});
-        std::memcpy(out.mutable_data(), probability.ptr<float>(), probability.total() * sizeof(float));
-        return out;
+        return python::float_mat_to_array(probability);
       },
       py::arg("image"), py::arg("box"), py::arg("model") = "",
       "The optional segmenter's (ISNet's) person probability for a BGR frame, as the quality mode runs it on a "

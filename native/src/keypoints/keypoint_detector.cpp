@@ -52,10 +52,13 @@ cv::Mat network_input(const cv::Mat& frame_bgr, const cv::Rect& person_box, cons
 
 struct KeypointDetector::Impl {
   mutable cv::dnn::Net net;
+  bool has_segmentation = false;  // converted with the person-segmentation output (since 2026-12-22)
 };
 
 KeypointDetector::KeypointDetector(const fs::path& onnx_model) : impl_(std::make_unique<Impl>()) {
   impl_->net = load_onnx_model(onnx_model, "keypoint model", "tools/setup_keypoints.py");
+  const std::vector<cv::String> names = impl_->net.getLayerNames();
+  impl_->has_segmentation = std::find(names.begin(), names.end(), cv::String(kSegmentationOutput)) != names.end();
 }
 
 KeypointDetector::~KeypointDetector() = default;
@@ -86,10 +89,7 @@ BodyKeypoints KeypointDetector::detect(const cv::Mat& frame_bgr, const cv::Rect&
   return out;
 }
 
-bool KeypointDetector::has_person_segmentation() const {
-  const std::vector<cv::String> names = impl_->net.getLayerNames();
-  return std::find(names.begin(), names.end(), cv::String(kSegmentationOutput)) != names.end();
-}
+bool KeypointDetector::has_person_segmentation() const { return impl_->has_segmentation; }
 
 cv::Mat KeypointDetector::person_logits(const cv::Mat& frame_bgr, const cv::Rect& person_box) const {
   if (!has_person_segmentation())

@@ -636,8 +636,8 @@ bool check_with_person_network(const KeypointDetector& network, const cv::Mat& f
   const cv::Mat logits = network.person_logits(frame, around);
   if (logits.empty()) return false;  // the network sees no person there: no opinion
   const PersonCheck check = check_person(r.mask, logits, person_check_radius(std::max(around.width, around.height)));
-  const int before = std::max(1, cv::countNonZero(r.mask));
   if (check.added_pixels == 0) return false;
+  const int before = std::max(1, cv::countNonZero(r.mask));
   r.mask = check.mask;
   r.box = cv::boundingRect(r.mask);
   r.area_fraction = cv::countNonZero(r.mask) / static_cast<double>(r.mask.total());

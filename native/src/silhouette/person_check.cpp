@@ -16,7 +16,6 @@ namespace {
 // two radii of those discs' centres: the whole of a missed torso, up to where it meets the
 // mask, but not the slivers that run on from it along the rest of the outline.
 cv::Mat thick_parts(const cv::Mat& candidates, int radius) {
-  const auto disc = [](int r) { return cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * r + 1, 2 * r + 1)); };
   cv::Mat core, reach;
   cv::erode(candidates, core, disc(radius));
   if (cv::countNonZero(core) == 0) return cv::Mat::zeros(candidates.size(), CV_8U);

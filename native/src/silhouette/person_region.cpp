@@ -7,11 +7,12 @@
 #include <opencv2/imgproc.hpp>
 
 namespace kagemusha {
-namespace {
 
 cv::Mat disc(int radius) {
   return cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * radius + 1, 2 * radius + 1));
 }
+
+namespace {
 
 struct Component {
   int label = 0;

@@ -10,14 +10,10 @@
 namespace kagemusha {
 namespace {
 
-cv::Mat disc(int radius) {
-  radius = std::max(radius, 1);
-  return cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * radius + 1, 2 * radius + 1));
-}
-
+// (A radius below 1 counts as 1: the smallest disc that still grows or shrinks a mask.)
 cv::Mat dilated(const cv::Mat& m, int radius) {
   cv::Mat out;
-  cv::dilate(m, out, disc(radius));
+  cv::dilate(m, out, disc(std::max(radius, 1)));
   return out;
 }
 
@@ -32,7 +28,7 @@ cv::Mat within_square(const cv::Mat& m, int radius) {
 
 cv::Mat eroded(const cv::Mat& m, int radius) {
   cv::Mat out;
-  cv::erode(m, out, disc(radius));
+  cv::erode(m, out, disc(std::max(radius, 1)));
   return out;
 }
 

@@ -25,6 +25,9 @@ struct PersonSelection {
   bool second_person = false;    // a separate person-sized region was seen and dropped
 };
 
+// A filled disc of `radius` pixels as a structuring element (2 radius + 1 across).
+cv::Mat disc(int radius);
+
 // Opening then closing with elliptical structuring elements.
 cv::Mat clean_mask(const cv::Mat& binary, const RegionParams& params);
 
