@@ -477,8 +477,8 @@ def build_parser():
                    help="second pass weighing each sample by its agreement with the first (colour scale 0..1, "
                         "e.g. 0.08; default 0: off, one pass)")
     p.add_argument("--no-sharpness", action="store_true", help="do not favour the sharper views of a texel")
-    p.add_argument("--frame-window", type=int, default=5, metavar="N",
-                   help="per-frame textures from the tracked frames within N of each frame (default 5; 0: none)")
+    p.add_argument("--frame-window", type=int, default=2, metavar="N",
+                   help="per-frame textures from the tracked frames within N of each frame (default 2; 0: none)")
     p.add_argument("--frame-size", type=int, default=512, help="per-frame texture size in texels (default 512)")
     p.add_argument("--no-room-plate", action="store_true",
                    help="do not make the room without the person (room_plate.png, for render --background room)")

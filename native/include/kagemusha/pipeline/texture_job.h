@@ -25,10 +25,14 @@ struct TextureJobOptions {
   // show and a tracking error that persists for a few frames lands its colour
   // where the model is then. On the ground-truth walk's held-out frames:
   // 13.69 -> 14.85 dB in the person's mask, 16.54 -> 19.29 dB where render
-  // and person overlap (bench/double).
-  int frame_window = 5;               // <= 0: no per-frame textures
+  // and person overlap (bench/double). The nearer the frames, the better their
+  // colours land: since 2026-12-23 +-2 frames and a quarter frame's worth of
+  // the clip's atlas instead of +-5 and one (held-out, in the mask: over the
+  // room 23.30 -> 24.01 dB, over black 19.36 -> 19.68; the inner part's error
+  // 14.4 -> 12.0 grey levels; +-3 / +-1: 23.86 / 23.98; docs/body-mesh.md).
+  int frame_window = 2;               // <= 0: no per-frame textures
   int frame_texture_size = 512;
-  double frame_prior = 1.0;
+  double frame_prior = 0.25;
   int frame_jpeg_quality = 90;
   // The room without the person (texture/room_plate.h), from up to
   // room_plate_frames of the frames used, spread over the clip (fewer for
