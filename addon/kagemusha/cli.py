@@ -182,6 +182,7 @@ def cmd_texture(args):
     report = native.texture_take(os.path.abspath(args.take), output=os.path.abspath(args.output) if args.output else "",
                                  size=args.size, stride=args.stride, hold_out_every=args.hold_out_every,
                                  robust_scale=args.robust, sharpness_floor=0.0 if args.no_sharpness else 0.05,
+                                 room_scale=args.room_scale,
                                  frame_window=args.frame_window, frame_texture_size=args.frame_size,
                                  room_plate=not args.no_room_plate, progress=ProgressLine(not args.quiet))
     print(json.dumps({"take": os.path.abspath(args.output or args.take), **report}, indent=1))
@@ -477,6 +478,9 @@ def build_parser():
                    help="second pass weighing each sample by its agreement with the first (colour scale 0..1, "
                         "e.g. 0.08; default 0: off, one pass)")
     p.add_argument("--no-sharpness", action="store_true", help="do not favour the sharper views of a texel")
+    p.add_argument("--room-scale", type=float, default=0.1, metavar="SCALE",
+                   help="samples that look like the room behind the person (the room plate) count less, the "
+                        "closer the less (colour scale 0..1; default 0.1; 0: off; needs the room plate)")
     p.add_argument("--frame-window", type=int, default=2, metavar="N",
                    help="per-frame textures from the tracked frames within N of each frame (default 2; 0: none)")
     p.add_argument("--frame-size", type=int, default=512, help="per-frame texture size in texels (default 512)")

@@ -409,7 +409,7 @@ void bind_track(py::module_& m) {
   m.def(
       "texture_take",
       [](const std::filesystem::path& take, const std::string& output, int size, int stride, int hold_out_every,
-         double robust_scale, double sharpness_floor, int frame_window, int frame_texture_size, double frame_prior,
+         double robust_scale, double sharpness_floor, double room_scale, int frame_window, int frame_texture_size, double frame_prior,
          bool room_plate, int room_plate_frames, const py::object& progress) {
         TextureJobOptions o;
         o.take = take;
@@ -417,6 +417,7 @@ void bind_track(py::module_& m) {
         o.texture.size = size;
         o.texture.robust_scale = robust_scale;
         o.texture.sharpness_floor = sharpness_floor;
+        o.texture.room_scale = room_scale;
         o.stride = stride;
         o.hold_out_every = hold_out_every;
         o.frame_window = frame_window;
@@ -431,6 +432,7 @@ void bind_track(py::module_& m) {
       py::arg("take"), py::arg("output") = "", py::arg("size") = 1024, py::arg("stride") = 1,
       py::arg("hold_out_every") = 0, py::arg("robust_scale") = TextureSettings{}.robust_scale,
       py::arg("sharpness_floor") = TextureSettings{}.sharpness_floor,
+      py::arg("room_scale") = TextureSettings{}.room_scale,
       py::arg("frame_window") = TextureJobOptions{}.frame_window,
       py::arg("frame_texture_size") = TextureJobOptions{}.frame_texture_size,
       py::arg("frame_prior") = TextureJobOptions{}.frame_prior,

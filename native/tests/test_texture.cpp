@@ -123,6 +123,34 @@ TEST(Texture, TheRobustPassKeepsAFewWrongFramesFromSmearingTheColour) {
   EXPECT_THROW(robust.set_reference(cv::Mat(10, 10, CV_32FC3)), InputError);
 }
 
+// A mask that reaches past the person: in three frames of ten the "person"
+// seen is the room behind (a grey wall, known from the room plate); with the
+// room set, those samples count for almost nothing, and the person's colour
+// (a red shirt) comes back.
+TEST(Texture, SamplesThatLookLikeTheRoomCountLess) {
+  const FacingBody body(320, 240);
+  const cv::Mat person = body.painted({40, 40, 200}), room = body.painted({150, 150, 150});
+  TextureSettings settings = plain_settings(256);
+  auto error_of = [&](double room_scale) {
+    settings.room_scale = room_scale;
+    TextureAccumulator atlas(body.mesh, settings);
+    atlas.set_room(room);
+    for (int i = 0; i < 10; ++i) body.show(atlas, i < 7 ? person : room);
+    const cv::Mat c = atlas.colour(), w = atlas.confidence();
+    double sum = 0;
+    int n = 0;
+    for (int y = 0; y < c.rows; ++y)
+      for (int x = 0; x < c.cols; ++x)
+        if (w.at<float>(y, x) > 0) sum += cv::norm(c.at<cv::Vec3f>(y, x) * 255.0f - cv::Vec3f(40, 40, 200)), ++n;
+    return sum / std::max(1, n);
+  };
+  const double off = error_of(0.0), on = error_of(0.1);
+  EXPECT_GT(off, 40.0);  // three tenths of the way to grey
+  EXPECT_LT(on, 2.0) << off << " vs " << on;
+  TextureAccumulator atlas(body.mesh, settings);
+  EXPECT_THROW(atlas.set_room(cv::Mat(10, 10, CV_32FC3)), InputError);
+}
+
 // A per-frame texture: the person changes colour halfway through a clip; the
 // atlas of a moment, gathered from the frames around it and leaning on the
 // whole clip's (the mean of both colours), shows the colour of that moment

@@ -111,10 +111,11 @@ std::string frame_texture_name(int index) {
 int write_frame_textures(const TextureJobOptions& o, const Take& take, const std::vector<size_t>& use, int first,
                          int last, FrameViews& views, const BodyMesh& mesh, const CameraModel& camera,
                          const cv::Mat& clip_colour, const cv::Mat& clip_confidence, int clip_frames,
-                         const fs::path& dir, const ProgressCallback& progress) {
+                         const cv::Mat& room, const fs::path& dir, const ProgressCallback& progress) {
   TextureSettings settings = o.texture;
   settings.size = o.frame_texture_size;
   TextureAccumulator window(mesh, settings);
+  if (!room.empty() && settings.room_scale > 0) window.set_room(room);
   const cv::Size size(settings.size, settings.size);
   cv::Mat prior, prior_weight;
   cv::resize(clip_colour, prior, size, 0, 0, cv::INTER_AREA);
@@ -223,23 +224,33 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   // The room plate takes its frames from the first pass, which reads them anyway.
   RoomPlateBuilder room;
   const size_t room_step = room_plate_step(o, take.camera, use.size());
-  auto gather = [&](TextureAccumulator& into, double from, double span, const std::string& what, bool offer_room) {
+  // The room first: samples that look like it count less (TextureSettings::room_scale).
+  for (size_t k = 0; room_step > 0 && k < use.size(); k += room_step) {
+    const FrameView& v = views.load(take.frames[use[k]]);
+    if (!v.mask.empty()) room.add(v.image, v.mask);
+  }
+  std::optional<RoomPlate> plate;
+  if (room.ready()) {
+    plate = room.build();
+    if (o.texture.room_scale > 0) first_pass.set_room(plate->image);
+  }
+  auto gather = [&](TextureAccumulator& into, double from, double span, const std::string& what) {
     for (size_t k = 0; k < use.size(); ++k) {
       const TakeFrame& f = take.frames[use[k]];
       report_progress(progress, from + span * static_cast<double>(k) / use.size(),
                       what + ", frame " + std::to_string(f.index));
       const FrameView& v = views.load(f);
       into.add_frame(v.positions, v.normals, v.image, v.mask, camera);
-      if (offer_room && room_step > 0 && k % room_step == 0 && !v.mask.empty()) room.add(v.image, v.mask);
     }
   };
-  gather(first_pass, 0.0, robust ? clip_span / 2 : clip_span, "texture", true);
+  gather(first_pass, 0.0, robust ? clip_span / 2 : clip_span, "texture");
   std::optional<TextureAccumulator> second_pass;
   if (robust) {
     // The same frames again, each sample weighed by its agreement with the first pass.
     second_pass.emplace(mesh, o.texture);
     second_pass->set_reference(first_pass.colour());
-    gather(*second_pass, clip_span / 2, clip_span / 2, "texture (robust pass)", false);
+    if (plate && o.texture.room_scale > 0) second_pass->set_room(plate->image);
+    gather(*second_pass, clip_span / 2, clip_span / 2, "texture (robust pass)");
   }
   const TextureAccumulator& atlas = second_pass ? *second_pass : first_pass;
   const cv::Mat confidence = atlas.confidence(), charts = atlas.chart_mask();
@@ -276,11 +287,9 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
 
   // Too few frames with a mask give no room: the take then has none, and
   // rendering over it says so.
-  std::optional<RoomPlate> plate;
   take.room.reset();
   take.drop_warnings(kRoomWarningPrefix);
-  if (room.ready()) {
-    plate = room.build();
+  if (plate) {
     rep.room_plate_frames = plate->frames;
     rep.room_never_free_share = plate->never_free_share;
     if (plate->never_free_share > kGuessedRoomWarning)
@@ -304,12 +313,14 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   } cleanup{frames_dir};
   if (o.frame_window > 0)
     rep.frame_textures = write_frame_textures(o, take, use, first_tracked, last_tracked, views, mesh, camera, filled,
-                                              confidence, atlas.frames(), frames_dir, progress);
+                                              confidence, atlas.frames(), plate ? plate->image : cv::Mat(),
+                                              frames_dir, progress);
   rep.seconds = seconds_since(t0);
   record_stage(take, "texture",
                {{"size", o.texture.size}, {"stride", o.stride}, {"hold_out_every", o.hold_out_every},
                 {"min_facing", o.texture.min_facing}, {"robust_scale", o.texture.robust_scale},
-                {"sharpness_floor", o.texture.sharpness_floor}, {"frame_window", o.frame_window},
+                {"sharpness_floor", o.texture.sharpness_floor}, {"room_scale", o.texture.room_scale},
+                {"frame_window", o.frame_window},
                 {"frame_texture_size", o.frame_texture_size}, {"frame_prior", o.frame_prior},
                 {"room_plate", o.room_plate}, {"room_plate_frames", o.room_plate_frames}},
                rep.seconds, rep.to_json());

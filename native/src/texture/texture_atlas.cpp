@@ -79,6 +79,8 @@ TextureSamples TextureAccumulator::sample_frame(const std::vector<Eigen::Vector3
   const cv::Mat sharpness = settings_.sharpness_floor > 0 ? gradient_magnitude(image) : cv::Mat();
   const bool robust = !reference_.empty() && settings_.robust_scale > 0;
   const float inv_scale2 = robust ? static_cast<float>(1.0 / (settings_.robust_scale * settings_.robust_scale)) : 0.f;
+  const bool use_room = !room_.empty() && settings_.room_scale > 0 && room_.size() == image.size();
+  const float room_scale2 = static_cast<float>(settings_.room_scale * settings_.room_scale);
   const int n = settings_.size;
   TextureSamples out{cv::Mat(n, n, CV_32FC3, cv::Scalar::all(0)), cv::Mat(n, n, CV_32F, cv::Scalar(0))};
   for (int y = 0; y < n; ++y)
@@ -107,6 +109,11 @@ TextureSamples TextureAccumulator::sample_frame(const std::vector<Eigen::Vector3
         const cv::Vec3f d = sample - reference_.at<cv::Vec3f>(y, x);
         w /= 1.0f + d.dot(d) / 3.0f * inv_scale2;
       }
+      if (use_room) {
+        const cv::Vec3f d = sample - sample_bgr(room_, p.x(), p.y());
+        const float r2 = d.dot(d) / 3.0f;
+        w *= r2 / (r2 + room_scale2);
+      }
       out.weighted_colour.at<cv::Vec3f>(y, x) = w * sample;
       out.weight.at<float>(y, x) = w;
     }
@@ -131,6 +138,11 @@ void TextureAccumulator::set_reference(const cv::Mat& colour) {
   if (colour.size() != sum_colour_.size() || colour.type() != CV_32FC3)
     throw InputError("texture: the reference colour must be the atlas's size, CV_32FC3");
   reference_ = colour.clone();
+}
+
+void TextureAccumulator::set_room(const cv::Mat& room_bgr) {
+  if (!room_bgr.empty() && room_bgr.type() != CV_8UC3) throw InputError("texture: the room must be 8-bit BGR");
+  room_ = room_bgr.clone();
 }
 
 cv::Mat TextureAccumulator::colour() const {

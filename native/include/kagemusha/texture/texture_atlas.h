@@ -32,6 +32,16 @@ struct TextureSettings {
   // gradient there (plus this floor), so a texel takes its detail from the
   // frames where it is least blurred.
   double sharpness_floor = 0.05;  // <= 0: no sharpness weighting
+  // With the room behind the person known (set_room): a sample that looks
+  // like the room at its pixel is probably the room - a mask that reaches
+  // past the person, a limb a little off - and counts the less, the closer it
+  // is: w * r^2 / (r^2 + scale^2), r the RMS colour difference (0..1). <= 0: off.
+  // The texture stage sets the room plate it makes (texture_job.h). On the
+  // shared recording (cam01's masks take in bits of the room) cam02-04 10.27
+  // -> 10.39 dB (bench/double; 0.06 / 0.12 / 0.2: 10.38 / 10.40 / 10.40); the
+  // ground-truth walk's held-out frames, whose masks are exact, 19.68 -> 19.65
+  // dB in the mask, 24.01 -> 24.03 over the room (docs/body-mesh.md).
+  double room_scale = 0.1;
 };
 
 // One frame's contribution to an atlas: per texel the weighted colour sum and
@@ -63,6 +73,8 @@ class TextureAccumulator {
   // Agreement with `colour` (a first pass's colour(), CV_32FC3) weighs the
   // samples from now on (see TextureSettings::robust_scale).
   void set_reference(const cv::Mat& colour);
+  // The room without the person (CV_8UC3, the frames' size; see room_scale).
+  void set_room(const cv::Mat& room_bgr);
 
   cv::Mat colour() const;      // CV_32FC3, BGR in 0..1 (the frames' encoding); black where unseen
   cv::Mat confidence() const;  // CV_32F, the summed weights (0: never seen)
@@ -82,6 +94,7 @@ class TextureAccumulator {
   cv::Mat barycentric_;        // CV_32FC3
   cv::Mat sum_colour_, sum_weight_;
   cv::Mat reference_;          // CV_32FC3 or empty
+  cv::Mat room_;               // CV_8UC3 or empty
   int frames_ = 0;
 };
 
