@@ -409,8 +409,9 @@ void bind_track(py::module_& m) {
   m.def(
       "texture_take",
       [](const std::filesystem::path& take, const std::string& output, int size, int stride, int hold_out_every,
-         double robust_scale, double sharpness_floor, double room_scale, int frame_window, int frame_texture_size, double frame_prior,
-         bool room_plate, int room_plate_frames, const py::object& progress) {
+         double robust_scale, double sharpness_floor, double room_scale, double min_facing, int frame_window,
+         int frame_texture_size, double frame_prior, bool room_plate, int room_plate_frames,
+         const py::object& progress) {
         TextureJobOptions o;
         o.take = take;
         o.output_take = output;
@@ -418,6 +419,7 @@ void bind_track(py::module_& m) {
         o.texture.robust_scale = robust_scale;
         o.texture.sharpness_floor = sharpness_floor;
         o.texture.room_scale = room_scale;
+        o.texture.min_facing = min_facing;
         o.stride = stride;
         o.hold_out_every = hold_out_every;
         o.frame_window = frame_window;
@@ -433,6 +435,7 @@ void bind_track(py::module_& m) {
       py::arg("hold_out_every") = 0, py::arg("robust_scale") = TextureSettings{}.robust_scale,
       py::arg("sharpness_floor") = TextureSettings{}.sharpness_floor,
       py::arg("room_scale") = TextureSettings{}.room_scale,
+      py::arg("min_facing") = TextureSettings{}.min_facing,
       py::arg("frame_window") = TextureJobOptions{}.frame_window,
       py::arg("frame_texture_size") = TextureJobOptions{}.frame_texture_size,
       py::arg("frame_prior") = TextureJobOptions{}.frame_prior,

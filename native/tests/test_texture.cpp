@@ -48,6 +48,17 @@ TextureSettings plain_settings(int size) {
   return settings;
 }
 
+// Mean distance (0..255 levels) of the seen texels' colour from `want` (BGR).
+double mean_error_of_seen(const TextureAccumulator& atlas, const cv::Vec3f& want) {
+  const cv::Mat c = atlas.colour(), w = atlas.confidence();
+  double sum = 0;
+  int n = 0;
+  for (int y = 0; y < c.rows; ++y)
+    for (int x = 0; x < c.cols; ++x)
+      if (w.at<float>(y, x) > 0) sum += cv::norm(c.at<cv::Vec3f>(y, x) * 255.0f - want), ++n;
+  return sum / std::max(1, n);
+}
+
 TEST(Texture, SeenTexelsTakeTheirPartsColourAndTheFillCoversTheCharts) {
   const FacingBody body(640, 480);
   // Paint each pixel with the colour of the part the model shows there.
@@ -108,16 +119,8 @@ TEST(Texture, TheRobustPassKeepsAFewWrongFramesFromSmearingTheColour) {
   TextureAccumulator robust(body.mesh, settings);
   robust.set_reference(plain.colour());
   for (int i = 0; i < 10; ++i) body.show(robust, i < 8 ? right : wrong);
-  auto mean_error = [&](const TextureAccumulator& a) {
-    const cv::Mat c = a.colour(), w = a.confidence();
-    double sum = 0;
-    int n = 0;
-    for (int y = 0; y < c.rows; ++y)
-      for (int x = 0; x < c.cols; ++x)
-        if (w.at<float>(y, x) > 0) sum += cv::norm(c.at<cv::Vec3f>(y, x) * 255.0f - cv::Vec3f(128, 128, 128)), ++n;
-    return sum / std::max(1, n);
-  };
-  const double plain_error = mean_error(plain), robust_error = mean_error(robust);
+  const cv::Vec3f grey(128, 128, 128);
+  const double plain_error = mean_error_of_seen(plain, grey), robust_error = mean_error_of_seen(robust, grey);
   EXPECT_GT(plain_error, 30.0);  // a fifth of the way to red
   EXPECT_LT(robust_error, 0.25 * plain_error) << plain_error << " vs " << robust_error;
   EXPECT_THROW(robust.set_reference(cv::Mat(10, 10, CV_32FC3)), InputError);
@@ -136,13 +139,7 @@ TEST(Texture, SamplesThatLookLikeTheRoomCountLess) {
     TextureAccumulator atlas(body.mesh, settings);
     atlas.set_room(room);
     for (int i = 0; i < 10; ++i) body.show(atlas, i < 7 ? person : room);
-    const cv::Mat c = atlas.colour(), w = atlas.confidence();
-    double sum = 0;
-    int n = 0;
-    for (int y = 0; y < c.rows; ++y)
-      for (int x = 0; x < c.cols; ++x)
-        if (w.at<float>(y, x) > 0) sum += cv::norm(c.at<cv::Vec3f>(y, x) * 255.0f - cv::Vec3f(40, 40, 200)), ++n;
-    return sum / std::max(1, n);
+    return mean_error_of_seen(atlas, cv::Vec3f(40, 40, 200));
   };
   const double off = error_of(0.0), on = error_of(0.1);
   EXPECT_GT(off, 40.0);  // three tenths of the way to grey

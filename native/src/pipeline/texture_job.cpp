@@ -221,10 +221,10 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   FrameViews views(take, o.take, shape, mesh);
   const bool robust = o.texture.robust_scale > 0;
   const double clip_span = o.frame_window > 0 ? 0.5 : 0.9;
-  // The room plate takes its frames from the first pass, which reads them anyway.
+  // The room plate comes first, from a few frames spread over the clip: the
+  // samples that look like it then count less (TextureSettings::room_scale).
   RoomPlateBuilder room;
   const size_t room_step = room_plate_step(o, take.camera, use.size());
-  // The room first: samples that look like it count less (TextureSettings::room_scale).
   for (size_t k = 0; room_step > 0 && k < use.size(); k += room_step) {
     const FrameView& v = views.load(take.frames[use[k]]);
     if (!v.mask.empty()) room.add(v.image, v.mask);
