@@ -59,11 +59,17 @@ class FrameViews {
       : take_(take), dir_(take_dir), shape_(shape), mesh_(mesh), video_(take.source.path),
         surfaces_(read_take_frame_surfaces(take, take_dir, mesh)) {}
 
-  const FrameView& load(const TakeFrame& f) {
+  // The frame's image and its mask (empty without one), the mesh not posed:
+  // all the room plate needs.
+  void read_pixels(const TakeFrame& f, cv::Mat& image, cv::Mat& mask) {
     if (video_.position() != f.index) video_.seek(f.index);
-    if (!video_.read(view_.image))
+    if (!video_.read(image))
       throw VideoError(take_.source.path + ": the video ends before frame " + std::to_string(f.index));
-    view_.mask = f.mask.empty() ? cv::Mat() : read_mask_png(dir_ / f.mask);
+    mask = f.mask.empty() ? cv::Mat() : read_mask_png(dir_ / f.mask);
+  }
+
+  const FrameView& load(const TakeFrame& f) {
+    read_pixels(f, view_.image, view_.mask);
     const BodyPose pose = pose_world_to_camera(pose_from_json(*f.pose, "tracked pose"), take_.camera);
     if (const std::vector<float>* offsets = surface_of(f.index))
       pose_body_mesh(shape_, mesh_, pose, *offsets, view_.positions, view_.normals);
@@ -115,7 +121,7 @@ int write_frame_textures(const TextureJobOptions& o, const Take& take, const std
   TextureSettings settings = o.texture;
   settings.size = o.frame_texture_size;
   TextureAccumulator window(mesh, settings);
-  if (!room.empty() && settings.room_scale > 0) window.set_room(room);
+  window.set_room(room);
   const cv::Size size(settings.size, settings.size);
   cv::Mat prior, prior_weight;
   cv::resize(clip_colour, prior, size, 0, 0, cv::INTER_AREA);
@@ -226,13 +232,14 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   RoomPlateBuilder room;
   const size_t room_step = room_plate_step(o, take.camera, use.size());
   for (size_t k = 0; room_step > 0 && k < use.size(); k += room_step) {
-    const FrameView& v = views.load(take.frames[use[k]]);
-    if (!v.mask.empty()) room.add(v.image, v.mask);
+    cv::Mat image, mask;
+    views.read_pixels(take.frames[use[k]], image, mask);
+    if (!mask.empty()) room.add(image, mask);
   }
   std::optional<RoomPlate> plate;
   if (room.ready()) {
     plate = room.build();
-    if (o.texture.room_scale > 0) first_pass.set_room(plate->image);
+    first_pass.set_room(plate->image);
   }
   auto gather = [&](TextureAccumulator& into, double from, double span, const std::string& what) {
     for (size_t k = 0; k < use.size(); ++k) {
@@ -249,7 +256,7 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
     // The same frames again, each sample weighed by its agreement with the first pass.
     second_pass.emplace(mesh, o.texture);
     second_pass->set_reference(first_pass.colour());
-    if (plate && o.texture.room_scale > 0) second_pass->set_room(plate->image);
+    if (plate) second_pass->set_room(plate->image);
     gather(*second_pass, clip_span / 2, clip_span / 2, "texture (robust pass)");
   }
   const TextureAccumulator& atlas = second_pass ? *second_pass : first_pass;

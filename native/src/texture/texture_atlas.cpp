@@ -79,7 +79,8 @@ TextureSamples TextureAccumulator::sample_frame(const std::vector<Eigen::Vector3
   const cv::Mat sharpness = settings_.sharpness_floor > 0 ? gradient_magnitude(image) : cv::Mat();
   const bool robust = !reference_.empty() && settings_.robust_scale > 0;
   const float inv_scale2 = robust ? static_cast<float>(1.0 / (settings_.robust_scale * settings_.robust_scale)) : 0.f;
-  const bool use_room = !room_.empty() && settings_.room_scale > 0 && room_.size() == image.size();
+  const bool use_room = !room_.empty() && settings_.room_scale > 0;
+  if (use_room && room_.size() != image.size()) throw InputError("texture: the room is not the frame's size");
   const float room_scale2 = static_cast<float>(settings_.room_scale * settings_.room_scale);
   const int n = settings_.size;
   TextureSamples out{cv::Mat(n, n, CV_32FC3, cv::Scalar::all(0)), cv::Mat(n, n, CV_32F, cv::Scalar(0))};

@@ -73,7 +73,8 @@ class TextureAccumulator {
   // Agreement with `colour` (a first pass's colour(), CV_32FC3) weighs the
   // samples from now on (see TextureSettings::robust_scale).
   void set_reference(const cv::Mat& colour);
-  // The room without the person (CV_8UC3, the frames' size; see room_scale).
+  // The room without the person (CV_8UC3, the frames' size; see room_scale;
+  // empty: none). Weighs the samples only while room_scale > 0.
   void set_room(const cv::Mat& room_bgr);
 
   cv::Mat colour() const;      // CV_32FC3, BGR in 0..1 (the frames' encoding); black where unseen
