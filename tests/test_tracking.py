@@ -469,16 +469,49 @@ def test_the_doubles_surface_takes_the_persons_outline(native, captured, clip, t
     assert 0.002 < moved.mean() < 0.05 and moved.max() <= 0.1 + 1e-4, (moved.mean(), moved.max())
 
 
+def _own_surface_iou(native, take, camera, every=5):
+    """Mean IoU of each tracked frame's own surface against its mask, every `every`th tracked frame."""
+    manifest = native.read_take(take)
+    record = manifest["body_model"]["mesh"]["frame_surfaces"]
+    first, offsets = native.read_frame_surfaces(os.path.join(take, record["file"]))
+    mesh, shape = os.path.join(take, "body_mesh.kgmesh"), manifest["body_model"]
+    scores = []
+    for f in [f for f in manifest["frames"] if f.get("pose") and f["pose"]["source"] == "flow"][::every]:
+        person = native.read_mask(os.path.join(take, f["mask"])) > 0
+        model = native.render_mesh_mask(mesh, shape, f["pose"], camera, offsets=offsets[f["index"] - first]) > 0
+        scores.append((model & person).sum() / max((model | person).sum(), 1))
+    return float(np.mean(scores)), record
+
+
+def test_surfaces_follow_the_users_mattes_closely(native, captured, clip, tmp_path):
+    """The test walk's masks are its exact mattes (capture --mattes), so each frame's surface follows its
+    matte closely - within 8 cm, not smoothed over time - and outlines the person better than the
+    settings for the silhouette stage's own masks (4.5 cm, smoothed over 2 frames) on the same track."""
+    take, _ = captured
+    camera = {c.name: c for c in native.read_calibration(os.path.join(clip, "calibration.json"))}["cam1"]
+    loose = str(tmp_path / "loose")
+    native.track_take(take, output=loose, frame_surface={"masks": "computed"})
+    close_iou, close = _own_surface_iou(native, take, camera)
+    loose_iou, looser = _own_surface_iou(native, loose, camera)
+    assert close["bound_mm"] == pytest.approx(80) and close["temporal_sigma_frames"] == 0, close
+    assert looser["bound_mm"] == pytest.approx(45) and looser["temporal_sigma_frames"] > 0, looser
+    assert close_iou > loose_iou + 0.01, (close_iou, loose_iou)
+    settings = native.read_take(take)["stages"]
+    assert [s for s in settings if s["name"] == "tracking"][-1]["settings"]["frame_surface_rim_facing"] == 0.8
+    with pytest.raises(ValueError, match="'computed' or 'mattes'"):
+        native.track_take(take, output=str(tmp_path / "bad"), frame_surface={"masks": "exact"})
+
+
 def test_every_frame_has_its_own_surface(native, captured, clip, tmp_path):
     """Capture gives every tracked frame its own surface (the clip's, fitted again to that frame's mask
-    within 3 cm): it outlines the person better than the clip's one surface on every tenth frame, and
-    the point cache Blender plays is that surface, frame for frame."""
+    within a few centimetres): it outlines the person better than the clip's one surface on every tenth
+    frame, and the point cache Blender plays is that surface, frame for frame."""
     take, _ = captured
     manifest = native.read_take(take)
     record = manifest["body_model"]["mesh"]["frame_surfaces"]
     tracked = [f for f in manifest["frames"] if f.get("pose") and f["pose"]["source"] == "flow"]
     assert record["fitted_frames"] >= len(tracked) - 2 and record["iou_after"] > record["iou_before"] + 0.03, record
-    assert 0 < record["max_offset_mm"] <= record["bound_mm"] * 1.01 and record["bound_mm"] <= 60
+    assert 0 < record["max_offset_mm"] <= record["bound_mm"] * 1.01 and record["bound_mm"] <= 80
     first, offsets = native.read_frame_surfaces(os.path.join(take, record["file"]))
     assert first == record["first"] and len(offsets) == record["last"] - first + 1
     camera = {c.name: c for c in native.read_calibration(os.path.join(clip, "calibration.json"))}["cam1"]

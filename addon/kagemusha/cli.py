@@ -146,6 +146,9 @@ def _track_options(args):
                "key_reach": args.key_reach,
                "settings": _tracker_settings(args), "fit_surface": not args.no_surface_fit,
                "fit_frame_surfaces": not args.no_frame_surfaces}
+    follow = getattr(args, "frame_surfaces_follow", "auto")
+    if follow != "auto":
+        options["frame_surface"] = {"masks": "mattes" if follow == "closely" else "computed"}
     if getattr(args, "no_keypoints", False):
         options["keypoint_outvote"] = 0  # the keypoints' say in restarting the track goes with them
     return options
@@ -599,6 +602,11 @@ def _add_track_arguments(p):
     p.add_argument("--no-frame-surfaces", action="store_true",
                    help="one surface for the whole clip (default: every tracked frame also gets its own, within "
                         "4.5 cm of it, fitted to that frame's mask: the outline of the moment; docs/body-mesh.md)")
+    p.add_argument("--frame-surfaces-follow", choices=["auto", "closely", "loosely"], default="auto",
+                   help="how closely each frame's surface follows its mask: closely (within 8 cm, no smoothing "
+                        "over time: for exact mattes), loosely (within 4.5 cm, smoothed: a computed mask's "
+                        "noise stays out of the outline); auto (default): closely where the take's masks are "
+                        "your own mattes (silhouettes --mattes), else loosely")
 
 
 def main(argv):

@@ -72,13 +72,22 @@ SurfaceFitSettings surface_settings(const py::dict& d, SurfaceFitSettings s = {}
   return s;
 }
 
-// The per-frame surface fit's settings: the clip fit's keys plus temporal_sigma.
-FrameSurfaceSettings frame_surface_settings(const py::dict& d) {
+// The per-frame surface fit's settings: the clip fit's keys plus temporal_sigma,
+// over the preset "masks" names ("computed", the default, or "mattes"). An
+// empty dict leaves the choice to the tracking job (by the take's masks).
+std::optional<FrameSurfaceSettings> frame_surface_settings(const py::dict& d) {
+  if (d.empty()) return std::nullopt;
   FrameSurfaceSettings s;
+  if (d.contains("masks")) {
+    const std::string masks = d["masks"].cast<std::string>();
+    if (masks == "mattes") s = FrameSurfaceSettings::for_mattes();
+    else if (masks != "computed") throw py::value_error("frame_surface masks must be 'computed' or 'mattes', not '" + masks + "'");
+  }
   py::dict fit;
   for (const auto& [key, value] : d) {
-    if (key.cast<std::string>() == "temporal_sigma") s.temporal_sigma = value.cast<double>();
-    else fit[key] = value;
+    const std::string k = key.cast<std::string>();
+    if (k == "temporal_sigma") s.temporal_sigma = value.cast<double>();
+    else if (k != "masks") fit[key] = value;
   }
   s.fit = surface_settings(fit, s.fit);
   return s;

@@ -154,6 +154,33 @@ TEST(FrameSurfaces, EachFrameTakesItsOwnOutline) {
   EXPECT_GT(fits.iou_after, fits.iou_before);
 }
 
+// Exact mattes (the jacket's own silhouettes, as a compositor's roto would
+// give them) are followed more closely by the mattes' settings than by those
+// for computed masks, whose smoothing keeps a mask's noise out.
+TEST(FrameSurfaces, ExactMattesAreFollowedCloser) {
+  const CameraModel camera = test_camera();
+  const BodyShape model = BodyShape::standard_adult(1.75), jacket = fuller(model);
+  const BodyMesh model_mesh = build_body_mesh(model), jacket_mesh = build_body_mesh(jacket);
+  std::vector<ShapeSample> frames;
+  for (int k = 0; k < 5; ++k) {
+    const BodyPose pose = turned(k * kPi / 5.0);
+    frames.push_back({pose, body_mesh_silhouette(jacket, jacket_mesh, pose, camera)});
+  }
+  auto mean_own_iou = [&](FrameSurfaceSettings settings) {
+    settings.temporal_sigma = settings.temporal_sigma_frames(60.0);
+    const FrameSurfaces fits = fit_frame_surfaces(model, model_mesh, frames.size(), [&](size_t i) { return frames[i]; },
+                                                  camera, settings, [](size_t) {});
+    double sum = 0.0;
+    for (size_t i = 0; i < frames.size(); ++i)
+      sum += mask_iou(body_mesh_silhouette(model, model_mesh, frames[i].pose, camera, &fits.offsets[i]), frames[i].mask);
+    return sum / frames.size();
+  };
+  const double computed = mean_own_iou(FrameSurfaceSettings{});
+  const double mattes = mean_own_iou(FrameSurfaceSettings::for_mattes());
+  EXPECT_EQ(FrameSurfaceSettings::for_mattes().temporal_sigma_frames(60.0), 0.0);
+  EXPECT_GT(mattes, computed + 0.005) << computed << " -> " << mattes;
+}
+
 TEST(FrameSurfaces, SmoothingOverTimeStopsAtFramesWithoutAFit) {
   std::vector<std::vector<float>> offsets{{0.0f}, {0.01f}, {0.0f}, {0.02f}, {0.02f}};
   const std::vector<bool> fitted{true, true, false, true, true};

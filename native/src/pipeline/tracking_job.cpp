@@ -423,7 +423,7 @@ std::optional<FrameSurfaceOffsets> fit_surfaces_per_frame(const Take& take, cons
   std::vector<int> take_row(count, -1);  // source frame -> take.frames row
   for (size_t i = first; i <= last; ++i) take_row[static_cast<size_t>(take.frames[i].index - first_frame)] = static_cast<int>(i);
   const CameraModel camera = surface_fit_camera(take, work_scale);
-  FrameSurfaceSettings settings = o.frame_surface;
+  FrameSurfaceSettings settings = *o.frame_surface;
   settings.temporal_sigma = settings.temporal_sigma_frames(take.fps);
   FrameSurfaces fits = fit_frame_surfaces(
       shape, mesh, count,
@@ -452,9 +452,9 @@ nlohmann::json frame_surfaces_record(const FrameSurfaceOffsets& s, const Trackin
           {"last", s.first_frame + static_cast<int>(s.offsets.size()) - 1}, {"fitted_frames", rep.frame_surfaces},
           {"iou_before", rep.frame_surface_iou_before}, {"iou_after", rep.frame_surface_iou_after},
           {"max_offset_mm", 1000.0 * largest},
-          {"bound_mm", 1000.0 * std::max(o.frame_surface.fit.max_inward, o.frame_surface.fit.max_outward)},
-          {"smoothness", o.frame_surface.fit.smoothness},
-          {"temporal_sigma_frames", o.frame_surface.temporal_sigma_frames(take_fps)}};
+          {"bound_mm", 1000.0 * std::max(o.frame_surface->fit.max_inward, o.frame_surface->fit.max_outward)},
+          {"smoothness", o.frame_surface->fit.smoothness},
+          {"temporal_sigma_frames", o.frame_surface->temporal_sigma_frames(take_fps)}};
 }
 
 nlohmann::json surface_fit_record(const SurfaceFit& fit) {
@@ -523,14 +523,23 @@ nlohmann::json tracking_settings(const TrackingJobOptions& o) {
                     {"fit_surface", o.fit_surface},
                     {"surface_samples", o.surface_samples},
                     {"fit_frame_surfaces", o.fit_frame_surfaces},
-                    {"frame_surface_smoothness", o.frame_surface.fit.smoothness},
-                    {"frame_surface_bound_m", o.frame_surface.fit.max_outward},
-                    {"frame_surface_temporal_sigma", o.frame_surface.temporal_sigma},  // negative: fps / 30
+                    {"frame_surface_smoothness", o.frame_surface->fit.smoothness},
+                    {"frame_surface_bound_m", o.frame_surface->fit.max_outward},
+                    {"frame_surface_temporal_sigma", o.frame_surface->temporal_sigma},  // negative: fps / 30
+                    {"frame_surface_rim_facing", o.frame_surface->fit.rim_facing},
+                    {"frame_surface_search_px", o.frame_surface->fit.search_px},
                     {"use_detections", o.use_detections},
                     {"use_keypoint_poses", o.use_keypoint_poses},
                     {"keypoint_pose_confidence", o.keypoint_pose_confidence},
                     {"pyramid_levels", o.tracker.pyramid_levels},
                     {"iterations_per_level", o.tracker.iterations_per_level}};
+}
+
+// The user's own mattes put the person's edge where it is; the silhouette
+// stage's masks are a pixel or two off here and there.
+bool masks_are_mattes(const Take& take) {
+  const TakeStage* silhouettes = take.stage("silhouettes");
+  return silhouettes && silhouettes->settings.value("mode_used", std::string()) == "mattes";
 }
 
 }  // namespace
@@ -562,9 +571,12 @@ nlohmann::json TrackingJobReport::to_json() const {
           {"seconds_frame_surfaces", seconds_frame_surfaces}};
 }
 
-TrackingJobReport run_tracking_job(const TrackingJobOptions& o, const ProgressCallback& progress) {
+
+TrackingJobReport run_tracking_job(const TrackingJobOptions& options, const ProgressCallback& progress) {
   const auto t0 = Clock::now();
-  Take take = read_take(o.take);
+  Take take = read_take(options.take);
+  TrackingJobOptions o = options;
+  if (!o.frame_surface) o.frame_surface = masks_are_mattes(take) ? FrameSurfaceSettings::for_mattes() : FrameSurfaceSettings{};
   if (take.frames.empty()) throw InputError(o.take.string() + ": the take has no frames");
   if (!std::isfinite(o.smoothing)) throw InputError("smoothing must be 0 (off) or a positive number of frames");
   if (!(o.key_reach > 0.0 && std::isfinite(o.key_reach)))

@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
+#include <optional>
 #include <vector>
 
 #include <nlohmann/json.hpp>
@@ -66,7 +67,10 @@ struct TrackingJobOptions {
   // to its own mask (track/surface_fit, FrameSurfaceSettings), stored as
   // surface_frames.kgsurf: the double's outline of each moment.
   bool fit_frame_surfaces = true;
-  FrameSurfaceSettings frame_surface;
+  // Empty: chosen by where the take's masks came from - the user's mattes
+  // (FrameSurfaceSettings::for_mattes()) or the silhouette stage's own
+  // masks (the default settings).
+  std::optional<FrameSurfaceSettings> frame_surface;
 };
 
 struct TrackingJobReport {

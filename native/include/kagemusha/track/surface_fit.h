@@ -84,6 +84,27 @@ struct FrameSurfaceSettings {
     s.min_observations = 1;  // one frame: one measurement per rim vertex
     return s;
   }
+
+  // For the user's own mattes (`silhouettes --mattes`: a compositor's roto, a
+  // keyer's output), which put the person's edge where it is: each frame's
+  // surface follows its matte closely - no smoothing over time, +-8 cm,
+  // a tenth of the smoothness, more of the outline's vertices counted as rim
+  // and a shorter search for the edge. What is loose above keeps computed
+  // masks' noise out of the outline; a matte has little. On the ground-truth
+  // walk (its exact mattes), held-out source-view frames in the person's mask:
+  // 19.65 -> 23.0 dB over black, 24.03 -> 25.0 over the room (bench/double;
+  // the sweep in docs/body-mesh.md). On the shared recording's computed masks
+  // the same settings lose (held-out over the room 17.20 -> 17.03 dB).
+  static FrameSurfaceSettings for_mattes() {
+    FrameSurfaceSettings s;
+    s.temporal_sigma = 0.0;
+    s.fit.smoothness = 0.015;
+    s.fit.max_inward = 0.08;
+    s.fit.max_outward = 0.08;
+    s.fit.rim_facing = 0.8;
+    s.fit.search_px = 16.0;
+    return s;
+  }
 };
 
 // `settings.temporal_sigma` must be resolved (>= 0: temporal_sigma_frames).
