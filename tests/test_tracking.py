@@ -485,7 +485,7 @@ def _own_surface_iou(native, take, camera, every=5):
 
 def test_surfaces_follow_the_users_mattes_closely(native, captured, clip, tmp_path):
     """The test walk's masks are its exact mattes (capture --mattes), so each frame's surface follows its
-    matte closely - within 8 cm, not smoothed over time - and outlines the person better than the
+    matte closely - within 8 cm, smoothed over one frame - and outlines the person better than the
     settings for the silhouette stage's own masks (4.5 cm, smoothed over 2 frames) on the same track."""
     take, _ = captured
     camera = {c.name: c for c in native.read_calibration(os.path.join(clip, "calibration.json"))}["cam1"]
@@ -493,8 +493,8 @@ def test_surfaces_follow_the_users_mattes_closely(native, captured, clip, tmp_pa
     native.track_take(take, output=loose, frame_surface={"masks": "computed"})
     close_iou, close = _own_surface_iou(native, take, camera)
     loose_iou, looser = _own_surface_iou(native, loose, camera)
-    assert close["bound_mm"] == pytest.approx(80) and close["temporal_sigma_frames"] == 0, close
-    assert looser["bound_mm"] == pytest.approx(45) and looser["temporal_sigma_frames"] > 0, looser
+    assert close["bound_mm"] == pytest.approx(80) and close["temporal_sigma_frames"] == 1, close
+    assert looser["bound_mm"] == pytest.approx(45) and looser["temporal_sigma_frames"] > 1, looser
     assert close_iou > loose_iou + 0.01, (close_iou, loose_iou)
     settings = native.read_take(take)["stages"]
     assert [s for s in settings if s["name"] == "tracking"][-1]["settings"]["frame_surface_rim_facing"] == 0.8

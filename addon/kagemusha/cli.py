@@ -603,8 +603,8 @@ def _add_track_arguments(p):
                    help="one surface for the whole clip (default: every tracked frame also gets its own, within "
                         "4.5 cm of it, fitted to that frame's mask: the outline of the moment; docs/body-mesh.md)")
     p.add_argument("--frame-surfaces-follow", choices=["auto", "closely", "loosely"], default="auto",
-                   help="how closely each frame's surface follows its mask: closely (within 8 cm, no smoothing "
-                        "over time: for exact mattes), loosely (within 4.5 cm, smoothed: a computed mask's "
+                   help="how closely each frame's surface follows its mask: closely (within 8 cm, smoothed over "
+                        "one frame: for exact mattes), loosely (within 4.5 cm, smoothed: a computed mask's "
                         "noise stays out of the outline); auto (default): closely where the take's masks are "
                         "your own mattes (silhouettes --mattes), else loosely")
 

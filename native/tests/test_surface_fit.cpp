@@ -154,16 +154,19 @@ TEST(FrameSurfaces, EachFrameTakesItsOwnOutline) {
   EXPECT_GT(fits.iou_after, fits.iou_before);
 }
 
-// Exact mattes (the jacket's own silhouettes, as a compositor's roto would
-// give them) are followed more closely by the mattes' settings than by those
-// for computed masks, whose smoothing keeps a mask's noise out.
+// Exact mattes (a padded coat's own silhouettes, as a compositor's roto
+// would give them: the torso 7 cm wider each side) are followed more closely
+// by the mattes' settings than by those for computed masks, whose bound and
+// smoothing keep a mask's noise out.
 TEST(FrameSurfaces, ExactMattesAreFollowedCloser) {
   const CameraModel camera = test_camera();
-  const BodyShape model = BodyShape::standard_adult(1.75), jacket = fuller(model);
+  const BodyShape model = BodyShape::standard_adult(1.75);
+  BodyShape jacket = model;
+  jacket.parts[index(Part::kTorso)].radius_x += 0.07;
   const BodyMesh model_mesh = build_body_mesh(model), jacket_mesh = build_body_mesh(jacket);
   std::vector<ShapeSample> frames;
   for (int k = 0; k < 5; ++k) {
-    const BodyPose pose = turned(k * kPi / 5.0);
+    const BodyPose pose = turned(0.05 * k);  // turning 3 degrees a frame
     frames.push_back({pose, body_mesh_silhouette(jacket, jacket_mesh, pose, camera)});
   }
   auto mean_own_iou = [&](FrameSurfaceSettings settings) {
@@ -177,7 +180,7 @@ TEST(FrameSurfaces, ExactMattesAreFollowedCloser) {
   };
   const double computed = mean_own_iou(FrameSurfaceSettings{});
   const double mattes = mean_own_iou(FrameSurfaceSettings::for_mattes());
-  EXPECT_EQ(FrameSurfaceSettings::for_mattes().temporal_sigma_frames(60.0), 0.0);
+  EXPECT_EQ(FrameSurfaceSettings::for_mattes().temporal_sigma_frames(60.0), 1.0);
   EXPECT_GT(mattes, computed + 0.005) << computed << " -> " << mattes;
 }
 

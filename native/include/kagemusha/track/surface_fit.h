@@ -87,17 +87,19 @@ struct FrameSurfaceSettings {
 
   // For the user's own mattes (`silhouettes --mattes`: a compositor's roto, a
   // keyer's output), which put the person's edge where it is: each frame's
-  // surface follows its matte closely - no smoothing over time, +-8 cm,
-  // a tenth of the smoothness, more of the outline's vertices counted as rim
-  // and a shorter search for the edge. What is loose above keeps computed
-  // masks' noise out of the outline; a matte has little. On the ground-truth
-  // walk (its exact mattes), held-out source-view frames in the person's mask:
-  // 19.65 -> 23.0 dB over black, 24.03 -> 25.0 over the room (bench/double;
-  // the sweep in docs/body-mesh.md). On the shared recording's computed masks
-  // the same settings lose (held-out over the room 17.20 -> 17.03 dB).
+  // surface follows its matte closely - +-8 cm, a sixth of the smoothness,
+  // more of the outline's vertices counted as rim, a shorter search for the
+  // edge, and smoothed over time by one frame only. What is loose above keeps
+  // computed masks' noise out of the outline; a matte has little. On the
+  // ground-truth walk (its exact mattes), held-out source-view frames in the
+  // person's mask: over black 19.65 -> 22.1 dB, over the room 24.03 -> 25.3
+  // (no smoothing over time: 23.0 / 25.0, but the surface then changes by
+  // 35 mm between frames at the 99th percentile against 15; the sweep in
+  // docs/body-mesh.md). On the shared recording's computed masks these
+  // settings lose (held-out over the room 17.20 -> 17.03 dB).
   static FrameSurfaceSettings for_mattes() {
     FrameSurfaceSettings s;
-    s.temporal_sigma = 0.0;
+    s.temporal_sigma = 1.0;
     s.fit.smoothness = 0.015;
     s.fit.max_inward = 0.08;
     s.fit.max_outward = 0.08;
