@@ -496,8 +496,8 @@ def test_surfaces_follow_the_users_mattes_closely(native, captured, clip, tmp_pa
     assert close["bound_mm"] == pytest.approx(80) and close["temporal_sigma_frames"] == 1, close
     assert looser["bound_mm"] == pytest.approx(45) and looser["temporal_sigma_frames"] > 1, looser
     assert close_iou > loose_iou + 0.01, (close_iou, loose_iou)
-    settings = native.read_take(take)["stages"]
-    assert [s for s in settings if s["name"] == "tracking"][-1]["settings"]["frame_surface_rim_facing"] == 0.8
+    stages = native.read_take(take)["stages"]
+    assert [s for s in stages if s["name"] == "tracking"][-1]["settings"]["frame_surface_rim_facing"] == 0.8
     with pytest.raises(ValueError, match="'computed' or 'mattes'"):
         native.track_take(take, output=str(tmp_path / "bad"), frame_surface={"masks": "exact"})
 

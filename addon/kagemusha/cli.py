@@ -601,7 +601,8 @@ def _add_track_arguments(p):
                         "masks of 40 well-tracked frames, so the double has the person's outline; docs/body-mesh.md)")
     p.add_argument("--no-frame-surfaces", action="store_true",
                    help="one surface for the whole clip (default: every tracked frame also gets its own, within "
-                        "4.5 cm of it, fitted to that frame's mask: the outline of the moment; docs/body-mesh.md)")
+                        "4.5 cm of it - 8 cm for your own mattes -, fitted to that frame's mask: the outline of "
+                        "the moment; docs/body-mesh.md)")
     p.add_argument("--frame-surfaces-follow", choices=["auto", "closely", "loosely"], default="auto",
                    help="how closely each frame's surface follows its mask: closely (within 8 cm, smoothed over "
                         "one frame: for exact mattes), loosely (within 4.5 cm, smoothed: a computed mask's "

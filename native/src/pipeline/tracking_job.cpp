@@ -571,7 +571,6 @@ nlohmann::json TrackingJobReport::to_json() const {
           {"seconds_frame_surfaces", seconds_frame_surfaces}};
 }
 
-
 TrackingJobReport run_tracking_job(const TrackingJobOptions& options, const ProgressCallback& progress) {
   const auto t0 = Clock::now();
   Take take = read_take(options.take);
