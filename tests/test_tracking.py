@@ -469,34 +469,42 @@ def test_the_doubles_surface_takes_the_persons_outline(native, captured, clip, t
     assert 0.002 < moved.mean() < 0.05 and moved.max() <= 0.1 + 1e-4, (moved.mean(), moved.max())
 
 
-def _own_surface_iou(native, take, camera, every=5):
-    """Mean IoU of each tracked frame's own surface against its mask, every `every`th tracked frame."""
+def _own_surface_outline_misses(native, take, camera, every=5):
+    """Share of the pixels within 2 px of each mask's outline where the frame's own surface disagrees
+    with the mask, every `every`th tracked frame; and the take's frame-surface record."""
+    import cv2
+
     manifest = native.read_take(take)
     record = manifest["body_model"]["mesh"]["frame_surfaces"]
     first, offsets = native.read_frame_surfaces(os.path.join(take, record["file"]))
     mesh, shape = os.path.join(take, "body_mesh.kgmesh"), manifest["body_model"]
-    scores = []
+    missed = ring_pixels = 0
     for f in [f for f in manifest["frames"] if f.get("pose") and f["pose"]["source"] == "flow"][::every]:
-        person = native.read_mask(os.path.join(take, f["mask"])) > 0
+        person = (native.read_mask(os.path.join(take, f["mask"])) > 0).astype(np.uint8)
         model = native.render_mesh_mask(mesh, shape, f["pose"], camera, offsets=offsets[f["index"] - first]) > 0
-        scores.append((model & person).sum() / max((model | person).sum(), 1))
-    return float(np.mean(scores)), record
+        square = np.ones((5, 5), np.uint8)
+        ring = (cv2.dilate(person, square) - cv2.erode(person, square)) > 0
+        missed += int((ring & (model != (person > 0))).sum())
+        ring_pixels += int(ring.sum())
+    return missed / max(ring_pixels, 1), record
 
 
 def test_surfaces_follow_the_users_mattes_closely(native, captured, clip, tmp_path):
     """The test walk's masks are its exact mattes (capture --mattes), so each frame's surface follows its
-    matte closely - within 8 cm, smoothed over one frame - and outlines the person better than the
-    settings for the silhouette stage's own masks (4.5 cm, smoothed over 2 frames) on the same track."""
+    matte closely - within 8 cm, smoothed over one frame - and misses the person's outline less often
+    than with the settings for the silhouette stage's own masks (4.5 cm, smoothed over 2 frames)."""
     take, _ = captured
     camera = {c.name: c for c in native.read_calibration(os.path.join(clip, "calibration.json"))}["cam1"]
-    loose = str(tmp_path / "loose")
-    native.track_take(take, output=loose, frame_surface={"masks": "computed"})
-    close_iou, close = _own_surface_iou(native, take, camera)
-    loose_iou, looser = _own_surface_iou(native, loose, camera)
+    # Both tracked again from the same take, so they differ in their surfaces alone.
+    close_take, loose_take = str(tmp_path / "close"), str(tmp_path / "loose")
+    native.track_take(take, output=close_take)
+    native.track_take(take, output=loose_take, frame_surface={"masks": "computed"})
+    close_misses, close = _own_surface_outline_misses(native, close_take, camera)
+    loose_misses, looser = _own_surface_outline_misses(native, loose_take, camera)
     assert close["bound_mm"] == pytest.approx(80) and close["temporal_sigma_frames"] == 1, close
     assert looser["bound_mm"] == pytest.approx(45) and looser["temporal_sigma_frames"] > 1, looser
-    assert close_iou > loose_iou + 0.01, (close_iou, loose_iou)
-    stages = native.read_take(take)["stages"]
+    assert close_misses < 0.9 * loose_misses, (close_misses, loose_misses)  # here 0.095 against 0.116
+    stages = native.read_take(close_take)["stages"]
     assert [s for s in stages if s["name"] == "tracking"][-1]["settings"]["frame_surface_rim_facing"] == 0.8
     with pytest.raises(ValueError, match="'computed' or 'mattes'"):
         native.track_take(take, output=str(tmp_path / "bad"), frame_surface={"masks": "exact"})
