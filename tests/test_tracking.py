@@ -354,7 +354,9 @@ def test_texture_holds_the_persons_colours(native, captured, clip):
     confidence = cv2.imread(os.path.join(take, texture["confidence"]), cv2.IMREAD_GRAYSCALE)
     assert atlas.shape == (1024, 1024, 3) and os.path.getsize(os.path.join(take, texture["exr"])) > 100000
     seen = confidence > 0
-    assert 0.2 < seen.mean() < 0.9
+    # One side of a walk seen from the side: 0.21 of the atlas here (0.20-0.24 over re-renders of the
+    # clip; 0.03 less since each frame's surface follows the mattes closely, its rim no longer past them).
+    assert 0.15 < seen.mean() < 0.9
     # The colours gathered are the person's: their mean is the mean of the masked pixels of the video.
     video = cv2.VideoCapture(os.path.join(clip, "cam1.mp4"))
     person = []
