@@ -237,10 +237,9 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
     if (!mask.empty()) room.add(image, mask);
   }
   std::optional<RoomPlate> plate;
-  if (room.ready()) {
-    plate = room.build();
-    first_pass.set_room(plate->image);
-  }
+  if (room.ready()) plate = room.build();
+  const cv::Mat room_image = plate ? plate->image : cv::Mat();  // empty: no room weight
+  first_pass.set_room(room_image);
   auto gather = [&](TextureAccumulator& into, double from, double span, const std::string& what) {
     for (size_t k = 0; k < use.size(); ++k) {
       const TakeFrame& f = take.frames[use[k]];
@@ -256,7 +255,7 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
     // The same frames again, each sample weighed by its agreement with the first pass.
     second_pass.emplace(mesh, o.texture);
     second_pass->set_reference(first_pass.colour());
-    if (plate) second_pass->set_room(plate->image);
+    second_pass->set_room(room_image);
     gather(*second_pass, clip_span / 2, clip_span / 2, "texture (robust pass)");
   }
   const TextureAccumulator& atlas = second_pass ? *second_pass : first_pass;
@@ -320,8 +319,7 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   } cleanup{frames_dir};
   if (o.frame_window > 0)
     rep.frame_textures = write_frame_textures(o, take, use, first_tracked, last_tracked, views, mesh, camera, filled,
-                                              confidence, atlas.frames(), plate ? plate->image : cv::Mat(),
-                                              frames_dir, progress);
+                                              confidence, atlas.frames(), room_image, frames_dir, progress);
   rep.seconds = seconds_since(t0);
   record_stage(take, "texture",
                {{"size", o.texture.size}, {"stride", o.stride}, {"hold_out_every", o.hold_out_every},
