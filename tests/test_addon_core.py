@@ -272,3 +272,23 @@ def test_tracking_markers_name_the_frames_to_check():
              9: ["track_key", "init_manual"], 11: ["track_lost"]}
     manifest = {"frames": [{"index": i, "quality": {"flags": flags.get(i, [])}} for i in range(12)]}
     assert double.tracking_markers(manifest) == [(3, "anchor"), (5, "lost"), (7, "restart"), (9, "key"), (11, "lost")]
+
+
+def test_the_double_is_laid_over_the_background_in_linear_light(repo_root):
+    """`render` mixes the double's edge with the background as light mixes (the sRGB curve undone,
+    mixed, applied again), as a camera's pixel and Blender's compositor do; covered and empty pixels
+    keep their own colours exactly."""
+    import numpy as np
+
+    sys.path.insert(0, str(repo_root / "addon"))
+    from kagemusha.core import render
+
+    white, black = np.full((1, 3, 3), 255, np.uint8), np.zeros((1, 3, 3), np.uint8)
+    alpha = np.array([[[0.0], [0.5], [1.0]]], np.float32)
+    mixed = render.over(white, alpha, black)[0, :, 0]
+    # Half the light of white is sRGB 0.7354 (187.5), not the code values' mean 127.5.
+    assert mixed[0] == 0 and mixed[2] == 255 and mixed[1] == 188, mixed
+    codes = np.arange(256, dtype=np.uint8).reshape(1, 256, 1).repeat(3, axis=2)
+    for a in (0.0, 1.0):  # no rounding drift on fully empty or fully covered pixels
+        kept = render.over(codes, np.full((1, 256, 1), a, np.float32), codes[:, ::-1])
+        assert (kept == (codes if a else codes[:, ::-1])).all()

@@ -25,6 +25,36 @@ NAMED_COLOURS = {"grey": (128, 128, 128), "black": (0, 0, 0), "white": (255, 255
                  "blue": (255, 120, 0)}
 
 
+def _srgb_to_linear_table():
+    code = np.arange(256, dtype=np.float64) / 255.0
+    return np.where(code <= 0.04045, code / 12.92, ((code + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def _linear_to_srgb_table(steps=65536):
+    light = np.arange(steps, dtype=np.float64) / (steps - 1)
+    code = np.where(light <= 0.0031308, light * 12.92, 1.055 * light ** (1 / 2.4) - 0.055)
+    return (255.0 * code).astype(np.float32)
+
+
+# The sRGB transfer curve both ways (IEC 61966-2-1, Blender's "Standard" view), as tables.
+TO_LINEAR = _srgb_to_linear_table()
+TO_SRGB = _linear_to_srgb_table()
+
+
+def over(person_srgb, alpha, base_srgb):
+    """The person (8-bit sRGB, straight alpha as Blender writes it) laid over the background in linear
+    light, as a camera's pixel mixes the person's edge with what is behind: mixing the sRGB code values
+    instead makes every rim pixel darker than the camera saw it (half a bright shirt over a dark wall:
+    ~10 grey levels). `alpha` float in [0, 1], one channel; returns 8-bit sRGB."""
+    light = TO_LINEAR[base_srgb] * (1.0 - alpha) + TO_LINEAR[person_srgb] * alpha
+    return _to_srgb(light)
+
+
+def _to_srgb(light):
+    steps = TO_SRGB.size - 1
+    return TO_SRGB[np.clip(light * steps + 0.5, 0, steps).astype(np.int32)].round().astype(np.uint8)
+
+
 def parse_colour(text):
     """'grey', '#rrggbb' -> BGR tuple."""
     if text in NAMED_COLOURS:
@@ -141,12 +171,15 @@ def _encode(native, manifest, work, summary, output, background, fill, image, ma
             else:
                 base = np.full((height, width, 3), fill, np.uint8)
             alpha = rgba[..., 3:4].astype(np.float32) / 255.0
-            person = rgba[..., :3] * alpha  # premultiplied, so the warp blends the rim with nothing
-            if maps is not None:
-                warped = cv2.remap(np.dstack([person, alpha]), maps[0], maps[1], cv2.INTER_LINEAR,
-                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-                person, alpha = warped[..., :3], warped[..., 3:4]
-            sink.write(index, np.clip(base * (1 - alpha) + person + 0.5, 0, 255).astype(np.uint8))
+            if maps is None:
+                sink.write(index, over(rgba[..., :3], alpha, base))
+                continue
+            # Premultiplied linear light, so the warp blends the rim with nothing and mixes light.
+            person = TO_LINEAR[rgba[..., :3]] * alpha
+            warped = cv2.remap(np.dstack([person, alpha]), maps[0], maps[1], cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            person, alpha = warped[..., :3], warped[..., 3:4]
+            sink.write(index, _to_srgb(TO_LINEAR[base] * (1.0 - alpha) + person))
         sink.commit()
     finally:
         sink.discard()
