@@ -631,6 +631,49 @@ def test_render_writes_lossless_frames_into_a_folder(native, captured, tmp_path)
     assert sorted(p.name for p in stepped.iterdir()) == ["000020.png", "000025.png", "000030.png"]
 
 
+def test_render_keeps_the_persons_alpha_for_compositing_elsewhere(native, captured, tmp_path):
+    """`--background none` writes the person alone, a PNG per frame with its alpha, for a compositor: empty
+    away from the person, solid inside her, and laid over the source frame it is the `--background plate`
+    render to a grey level - through a pinhole and through a bent lens alike. A video cannot hold the
+    alpha: refused before Blender runs, nothing written."""
+    import cv2
+
+    from kagemusha.core import render
+
+    take, _ = captured
+    frame = 20
+    manifest = native.read_take(take)
+    reader = native.VideoReader(manifest["source"]["path"])
+    reader.seek(frame)
+    source = reader.read()
+    person = native.read_mask(os.path.join(take, manifest["frames"][frame]["mask"])) > 0
+    away = ~(cv2.dilate(person.astype(np.uint8), np.ones((25, 25), np.uint8)) > 0)
+    inside = cv2.erode(person.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    lens = tmp_path / "lens"
+    shutil.copytree(take, lens)
+    bent = json.load(open(lens / "take.json"))
+    bent["camera"]["dist"] = [-0.3, 0.1, 0.001, -0.001, 0.0]
+    json.dump(bent, open(lens / "take.json", "w"))
+    for name, folder in (("pinhole", take), ("lens", str(lens))):
+        outputs = {}
+        for background in ("none", "plate"):
+            out = tmp_path / ("%s_%s" % (name, background))
+            result = run("render", folder, "-o", str(out) + os.sep, "--background", background, "--engine",
+                         "workbench", "--frames", "%d:%d" % (frame, frame + 1), "-q")
+            assert result.returncode == 0, result.stderr[-3000:]
+            assert json.loads(result.stdout)["lens_distortion"] == (name == "lens")
+            outputs[background] = cv2.imread(str(out / ("%06d.png" % frame)), cv2.IMREAD_UNCHANGED)
+        alone, plate = outputs["none"], outputs["plate"]
+        assert alone.shape == source.shape[:2] + (4,) and plate.shape == source.shape
+        alpha = alone[..., 3]
+        assert (alpha[away] == 0).all() and (alpha[inside] == 255).mean() > 0.95, (name, (alpha[inside] == 255).mean())
+        laid = render.over(alone[..., :3], alpha[..., None].astype(np.float32) / 255.0, source)
+        assert np.abs(laid.astype(int) - plate.astype(int)).max() <= 1, name
+    refused = run("render", take, "-o", str(tmp_path / "alone.mp4"), "--background", "none", "-q")
+    assert refused.returncode == 2 and "cannot hold" in refused.stderr and "FOLDER" in refused.stderr.upper()
+    assert not (tmp_path / "alone.mp4").exists()
+
+
 def test_the_room_without_the_person_is_the_empty_room(native, captured, clip, tmp_path):
     """The texture stage's room plate is the ground truth's empty room (its render without the actor) as
     closely as the video's own person-free pixels are; rendered from the source camera over it, the double

@@ -503,9 +503,10 @@ def build_parser():
     p.add_argument("--distance", type=float, metavar="M", help="metres from the person (default: the source's)")
     p.add_argument("--engine", choices=["eevee", "cycles", "workbench"], default="eevee")
     p.add_argument("--samples", type=int, default=32, help="Cycles samples")
-    p.add_argument("--background", choices=["color", "image", "plate", "room"], default="color",
-                   help="plain colour (--colour), an image (--image), the source video (source camera only), or "
-                   "the room without the person (the take's room plate; source camera only)")
+    p.add_argument("--background", choices=["color", "image", "plate", "room", "none"], default="color",
+                   help="plain colour (--colour), an image (--image), the source video (source camera only), "
+                   "the room without the person (the take's room plate; source camera only), or none: the person "
+                   "alone, a PNG per frame with its alpha (-o FOLDER/ only), to composite elsewhere")
     p.add_argument("--colour", default="grey", help="background colour: grey, black, white, green, blue or #rrggbb")
     p.add_argument("--image", help="background image for --background image")
     p.add_argument("--scale", type=float, default=1.0, help="output size as a share of the source's (e.g. 0.5)")

@@ -83,6 +83,9 @@ def render(native, take, output, view, background="color", colour="grey", image=
     if background == "plate" and not view.get("source"):
         raise ValueError("the source plate is only seen from the source camera; use --background color or image "
                          "for a new viewpoint (or render the source view)")
+    if background == "none" and not is_frame_folder(output):
+        raise ValueError("--background none keeps the person's alpha, which an MPEG-4 video cannot hold: name a "
+                         "folder (ending in /) for a PNG per frame with its alpha")
     if background == "room":
         image = room_plate(manifest, take, view)
     if background == "image" and not (image and os.path.isfile(image)):
@@ -168,9 +171,14 @@ def _encode(native, manifest, work, summary, output, background, fill, image, ma
                 base = cv2.resize(reader.read(), (width, height), interpolation=cv2.INTER_AREA)
             elif backdrop is not None:
                 base = backdrop
+            elif fill is None:
+                base = None  # background "none": the person alone
             else:
                 base = np.full((height, width, 3), fill, np.uint8)
             alpha = rgba[..., 3:4].astype(np.float32) / 255.0
+            if background == "none" and maps is None:
+                sink.write(index, rgba)  # as Blender wrote it: straight alpha, sRGB colour
+                continue
             if maps is None:
                 sink.write(index, over(rgba[..., :3], alpha, base))
                 continue
@@ -179,6 +187,10 @@ def _encode(native, manifest, work, summary, output, background, fill, image, ma
             warped = cv2.remap(np.dstack([person, alpha]), maps[0], maps[1], cv2.INTER_LINEAR,
                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             person, alpha = warped[..., :3], warped[..., 3:4]
+            if background == "none":
+                colour = _to_srgb(np.clip(person / np.maximum(alpha, 1e-6), 0.0, 1.0))
+                sink.write(index, np.dstack([colour, np.round(alpha * 255.0).astype(np.uint8)]))
+                continue
             sink.write(index, _to_srgb(TO_LINEAR[base] * (1.0 - alpha) + person))
         sink.commit()
     finally:
