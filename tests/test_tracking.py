@@ -569,6 +569,7 @@ def test_render_from_a_new_viewpoint_and_the_source_plate(native, captured, tmp_
     result = run("render", take, "-o", str(orbit), "--orbit", "90", "--elevation", "10", "--engine", "workbench",
                  "--scale", "0.5", "--frames", "10:15", "-q")
     assert result.returncode == 0, result.stderr[-3000:]
+    assert json.loads(result.stdout)["frame_textures"] is False  # a new viewpoint: the clip's atlas
     video = cv2.VideoCapture(str(orbit))
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 5 and int(video.get(cv2.CAP_PROP_FRAME_WIDTH)) == 240
     ok, frame = video.read()
@@ -578,6 +579,7 @@ def test_render_from_a_new_viewpoint_and_the_source_plate(native, captured, tmp_
     result = run("render", take, "-o", str(plate), "--background", "plate", "--engine", "workbench",
                  "--frames", "20:22", "-q")
     assert result.returncode == 0, result.stderr[-3000:]
+    assert json.loads(result.stdout)["frame_textures"] is True  # the source view: each moment's own texture
     # A new viewpoint cannot see the plate: a clear refusal, nothing written.
     refused = tmp_path / "refused.mp4"
     result = run("render", take, "-o", str(refused), "--orbit", "45", "--background", "plate", "-q")

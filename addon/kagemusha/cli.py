@@ -192,6 +192,11 @@ def cmd_texture(args):
     return 0
 
 
+def _texture_choice(args):
+    """True / False when asked for per-frame textures / the clip's atlas; None: by the view (render.uses_frame_textures)."""
+    return True if args.frame_textures else False if args.clip_texture else None
+
+
 def _render_frames(text):
     """'A:B' or 'A:B:STEP' -> ((A, B - 1), STEP)."""
     parts = text.split(":")
@@ -223,7 +228,7 @@ def cmd_render(args):
         summary = render.render(native, args.take, args.output, view, background=args.background,
                                 colour=args.colour, image=args.image, engine=args.engine, samples=args.samples,
                                 scale=args.scale, frames=frames, step=step, progress=ProgressLine(not args.quiet),
-                                frame_textures=not args.clip_texture, lens=not args.pinhole)
+                                frame_textures=_texture_choice(args), lens=not args.pinhole)
     except (ValueError, RuntimeError) as exc:
         sys.stderr.write(f"kagemusha render: {exc}\n")
         return EXIT_BAD_INPUT
@@ -486,7 +491,8 @@ def build_parser():
                         "closer the less (colour scale 0..1; default 0.1; 0: off; needs the room plate)")
     p.add_argument("--frame-window", type=int, default=2, metavar="N",
                    help="per-frame textures from the tracked frames within N of each frame (default 2; 0: none)")
-    p.add_argument("--frame-size", type=int, default=512, help="per-frame texture size in texels (default 512)")
+    p.add_argument("--frame-size", type=int, default=0,
+                   help="per-frame texture size in texels (default 0: from the person's size on screen, 512 to 2048)")
     p.add_argument("--no-room-plate", action="store_true",
                    help="do not make the room without the person (room_plate.png, for render --background room)")
     p.add_argument("-q", "--quiet", action="store_true")
@@ -512,8 +518,12 @@ def build_parser():
     p.add_argument("--scale", type=float, default=1.0, help="output size as a share of the source's (e.g. 0.5)")
     p.add_argument("--frames", metavar="A:B[:STEP]",
                    help="source frames A..B-1, every STEP-th of them (default: every posed frame)")
-    p.add_argument("--clip-texture", action="store_true",
-                   help="the whole clip's atlas on every frame, not the take's per-frame textures")
+    textures = p.add_mutually_exclusive_group()
+    textures.add_argument("--clip-texture", action="store_true",
+                          help="the whole clip's atlas on every frame, also from the source camera")
+    textures.add_argument("--frame-textures", action="store_true",
+                          help="the take's per-frame textures also from a new viewpoint (default: from the source "
+                          "camera only, the clip's atlas from any other)")
     p.add_argument("--pinhole", action="store_true",
                    help="leave the real camera's lens distortion out (Blender's pinhole image as it is)")
     p.add_argument("-q", "--quiet", action="store_true")

@@ -7,6 +7,7 @@
 
 #include "kagemusha/model/body_mesh.h"
 #include "kagemusha/model/rasterizer.h"
+#include "kagemusha/pipeline/texture_job.h"
 #include "kagemusha/texture/room_plate.h"
 #include "kagemusha/texture/texture_atlas.h"
 #include "kagemusha/util/errors.h"
@@ -192,6 +193,18 @@ TEST(Texture, AMomentsTextureShowsThatMomentAndFallsBackOnTheClip) {
   window.add(frames[0]);
   EXPECT_LT(cv::norm(window.colour(), direct.colour(), cv::NORM_INF), 1e-6);
   EXPECT_THROW(window.colour_with_prior(cv::Mat(8, 8, CV_32FC3), clip_weight), InputError);
+}
+
+// A moment's atlas grows with the person on screen: the ground-truth walk at
+// 640x360 (her mask's longer side 186 px) keeps the 512 texels it was tuned
+// at, the same walk at 1920x1080 (557 px) gets 2048, the size its held-out
+// frames scored best at; never below 512 nor above 2048.
+TEST(Texture, AMomentsAtlasGrowsWithThePersonOnScreen) {
+  EXPECT_EQ(frame_texture_size_for(186), 512);
+  EXPECT_EQ(frame_texture_size_for(557), 2048);
+  EXPECT_EQ(frame_texture_size_for(300), 1024);
+  EXPECT_EQ(frame_texture_size_for(0), 512);
+  EXPECT_EQ(frame_texture_size_for(20000), 2048);
 }
 
 TEST(Texture, RejectsMismatchedInput) {

@@ -66,13 +66,14 @@ def parse_colour(text):
 
 
 def render(native, take, output, view, background="color", colour="grey", image=None, engine="eevee", samples=32,
-           scale=1.0, frames=None, step=1, blender="blender", progress=None, frame_textures=True, lens=True):
+           scale=1.0, frames=None, step=1, blender="blender", progress=None, frame_textures=None, lens=True):
     """Render; returns a summary dict. `view`: {"source": True} or {"orbit", "elevation", "distance"} or
     {"calibration", "camera"}. `frames`: (first, last) source frames, inclusive; `step`: every step-th of
     them, counted from first. `frame_textures`: the take's per-frame textures where it has them (else the
-    whole clip's atlas). `lens`: a real camera's lens distortion applied (else Blender's pinhole image).
+    whole clip's atlas); None: from the source camera only (see uses_frame_textures). `lens`: a real camera's lens distortion applied (else Blender's pinhole image).
     Raises ValueError for choices that cannot work."""
     check_output(output)
+    frame_textures = uses_frame_textures(view) if frame_textures is None else frame_textures
     step = int(step)
     if step < 1:
         raise ValueError(f"frame step {step}: render every step-th frame with a step of 1 or more")
@@ -117,11 +118,22 @@ def render(native, take, output, view, background="color", colour="grey", image=
         # at the edges of a 1080p frame), so the render is warped the same way before it meets the plate.
         maps = views.lens_distortion_maps(camera, *summary["size"]) if camera and lens else None
         summary["lens_distortion"] = maps is not None
+        summary["frame_textures"] = bool(frame_textures) and double.frame_textures(take, manifest) is not None
         _encode(native, manifest, work, summary, output, background, fill, image, maps, step)
         summary["output"] = os.path.abspath(output)
         return summary
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def uses_frame_textures(view):
+    """Per-frame textures by default from the source camera only. Each holds the moment as the source camera
+    saw it - its light, its folds, and the colours landed where that frame's tracking put them - which is
+    what a re-filmed source view needs; from another camera the clip's atlas, gathered over all the frames,
+    does better. The shared recording's cam02-04 (2026-12-24): 10.47 dB PSNR with the clip's atlas against
+    10.42 with per-frame atlases of 512 texels and 10.39 with the 2048 the texture stage now gives a person
+    that size (docs/body-mesh.md)."""
+    return bool(view.get("source"))
 
 
 def room_plate(manifest, take, view):

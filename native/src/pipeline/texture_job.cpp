@@ -196,8 +196,35 @@ void write_texture_exr(const fs::path& path, const cv::Mat& bgr_linear) {
   fs::rename(tmp, path);
 }
 
-TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallback& progress) {
+int frame_texture_size_for(double person_pixels) {
+  int size = 512;
+  while (size < 2048 && size < 2.5 * person_pixels) size *= 2;
+  return size;
+}
+
+namespace {
+
+// The median over a few of `use`'s frames of the longer side of the mask's
+// bounding box, in pixels (0 when none has a mask).
+double person_pixels(const Take& take, const fs::path& dir, const std::vector<size_t>& use) {
+  std::vector<double> sides;
+  const size_t step = std::max<size_t>(1, use.size() / 15);
+  for (size_t k = 0; k < use.size(); k += step) {
+    const TakeFrame& f = take.frames[use[k]];
+    if (f.mask.empty()) continue;
+    const cv::Rect box = cv::boundingRect(read_mask_png(dir / f.mask));
+    if (box.area() > 0) sides.push_back(std::max(box.width, box.height));
+  }
+  if (sides.empty()) return 0.0;
+  std::nth_element(sides.begin(), sides.begin() + static_cast<std::ptrdiff_t>(sides.size() / 2), sides.end());
+  return sides[sides.size() / 2];
+}
+
+}  // namespace
+
+TextureJobReport run_texture_job(const TextureJobOptions& options, const ProgressCallback& progress) {
   const auto t0 = Clock::now();
+  TextureJobOptions o = options;
   if (o.stride < 1) throw InputError("texture: stride must be at least 1");
   Take take = read_take(o.take);
   if (!take.body_model || !take.body_model->contains("mesh"))
@@ -220,8 +247,10 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
   }
   if (use.empty()) throw InputError(o.take.string() + ": no tracked frame to take textures from; run ./kagemusha track first");
 
+  const bool auto_frame_size = o.frame_texture_size == 0;
+  if (o.frame_window > 0 && auto_frame_size) o.frame_texture_size = frame_texture_size_for(person_pixels(take, o.take, use));
   if (o.frame_window > 0 && (o.frame_texture_size < 64 || o.frame_texture_size > 8192))
-    throw InputError("texture: the per-frame texture size must be 64 to 8192 texels");
+    throw InputError("texture: the per-frame texture size must be 64 to 8192 texels (or 0: from the person's size)");
   if (o.frame_jpeg_quality < 1 || o.frame_jpeg_quality > 100) throw InputError("texture: JPEG quality is 1 to 100");
 
   FrameViews views(take, o.take, shape, mesh);
@@ -326,7 +355,8 @@ TextureJobReport run_texture_job(const TextureJobOptions& o, const ProgressCallb
                 {"min_facing", o.texture.min_facing}, {"robust_scale", o.texture.robust_scale},
                 {"sharpness_floor", o.texture.sharpness_floor}, {"room_scale", o.texture.room_scale},
                 {"frame_window", o.frame_window},
-                {"frame_texture_size", o.frame_texture_size}, {"frame_prior", o.frame_prior},
+                {"frame_texture_size", o.frame_texture_size}, {"frame_texture_size_auto", auto_frame_size},
+                {"frame_prior", o.frame_prior},
                 {"room_plate", o.room_plate}, {"room_plate_frames", o.room_plate_frames}},
                rep.seconds, rep.to_json());
   report_progress(progress, 0.95, "writing the textures");

@@ -31,7 +31,12 @@ struct TextureJobOptions {
   // room 23.30 -> 24.01 dB, over black 19.36 -> 19.68; the inner part's error
   // 14.4 -> 12.0 grey levels; +-3 / +-1: 23.86 / 23.98; docs/body-mesh.md).
   int frame_window = 2;               // <= 0: no per-frame textures
-  int frame_texture_size = 512;
+  // Texels per side of each per-frame atlas; 0: from the person's size in the
+  // frames (frame_texture_size_for). A moment's texture at the size of a
+  // person 186 px tall (the ground-truth walk at 640x360) is too coarse for the
+  // same walk at 1920x1080 (557 px): held-out frames over the room 25.33 /
+  // 25.83 / 26.02 dB in the mask at 512 / 1024 / 2048 (docs/body-mesh.md).
+  int frame_texture_size = 0;
   double frame_prior = 0.25;
   int frame_jpeg_quality = 90;
   // The room without the person (texture/room_plate.h), from up to
@@ -54,6 +59,11 @@ struct TextureJobReport {
 };
 
 TextureJobReport run_texture_job(const TextureJobOptions& options, const ProgressCallback& progress);
+
+// The per-frame atlas size for a person whose mask's longer side is
+// `person_pixels` long: the power of two at or above 2.5 times that, 512 to
+// 2048 texels (512 up to 204 px, 1024 up to 409, 2048 beyond).
+int frame_texture_size_for(double person_pixels);
 
 // EXR through OpenEXR itself (OpenCV's EXR writer is off by default): linear
 // RGB from a BGR float image, written atomically.
