@@ -193,7 +193,8 @@ def cmd_texture(args):
 
 
 def _texture_choice(args):
-    """True / False when asked for per-frame textures / the clip's atlas; None: by the view (render.uses_frame_textures)."""
+    """True / False when asked for per-frame textures / the clip's atlas; None: by the view
+    (render.uses_frame_textures)."""
     return True if args.frame_textures else False if args.clip_texture else None
 
 

@@ -70,7 +70,8 @@ def render(native, take, output, view, background="color", colour="grey", image=
     """Render; returns a summary dict. `view`: {"source": True} or {"orbit", "elevation", "distance"} or
     {"calibration", "camera"}. `frames`: (first, last) source frames, inclusive; `step`: every step-th of
     them, counted from first. `frame_textures`: the take's per-frame textures where it has them (else the
-    whole clip's atlas); None: from the source camera only (see uses_frame_textures). `lens`: a real camera's lens distortion applied (else Blender's pinhole image).
+    whole clip's atlas); None: from the source camera only (see uses_frame_textures). `lens`: a real
+    camera's lens distortion applied (else Blender's pinhole image).
     Raises ValueError for choices that cannot work."""
     check_output(output)
     frame_textures = uses_frame_textures(view) if frame_textures is None else frame_textures

@@ -248,7 +248,8 @@ TextureJobReport run_texture_job(const TextureJobOptions& options, const Progres
   if (use.empty()) throw InputError(o.take.string() + ": no tracked frame to take textures from; run ./kagemusha track first");
 
   const bool auto_frame_size = o.frame_texture_size == 0;
-  if (o.frame_window > 0 && auto_frame_size) o.frame_texture_size = frame_texture_size_for(person_pixels(take, o.take, use));
+  if (o.frame_window > 0 && auto_frame_size)
+    o.frame_texture_size = frame_texture_size_for(person_pixels(take, o.take, use));
   if (o.frame_window > 0 && (o.frame_texture_size < 64 || o.frame_texture_size > 8192))
     throw InputError("texture: the per-frame texture size must be 64 to 8192 texels (or 0: from the person's size)");
   if (o.frame_jpeg_quality < 1 || o.frame_jpeg_quality > 100) throw InputError("texture: JPEG quality is 1 to 100");
