@@ -740,12 +740,13 @@ def test_renders_go_through_the_cameras_lens(native, captured, tmp_path):
         manifest["camera"]["t"] = (turn @ np.array(manifest["camera"]["t"]).ravel()).tolist()
         manifest["camera"]["dist"] = dist
         json.dump(manifest, open(folder / "take.json", "w"))
-        out = tmp_path / (name + ".mp4")
-        result = run("render", str(folder), "-o", str(out), "--engine", "workbench", "--background", "color",
-                     "--colour", "black", "--frames", "%d:%d" % (frame, frame + 1), "-q")
+        out = tmp_path / (name + "_frames")
+        result = run("render", str(folder), "-o", str(out) + os.sep, "--engine", "workbench", "--background", "none",
+                     "--frames", "%d:%d" % (frame, frame + 1), "-q")
         assert result.returncode == 0, result.stderr[-3000:]
         assert json.loads(result.stdout)["lens_distortion"] == any(dist)
-        rendered = cv2.VideoCapture(str(out)).read()[1].max(axis=2) > 40
+        # The rendered person where her alpha, warped through the lens with her, covers half the pixel or more.
+        rendered = cv2.imread(str(out / ("%06d.png" % frame)), cv2.IMREAD_UNCHANGED)[..., 3] >= 128
         manifest = native.read_take(str(folder))
         camera = native.Camera.default_guess(*manifest["camera"]["image_size"])
         camera.K, camera.dist = np.array(manifest["camera"]["K"]), np.array(dist, float)
@@ -764,7 +765,7 @@ def test_renders_go_through_the_cameras_lens(native, captured, tmp_path):
     assert iou(pinhole, through_lens) < 0.88, iou(pinhole, through_lens)  # the lens moves the person visibly
     assert iou(bent, through_lens) > 0.9 and iou(straight, pinhole) > 0.9, (iou(bent, through_lens),
                                                                             iou(straight, pinhole))
-    assert iou(bent, through_lens) > iou(straight, through_lens) + 0.08  # measured 0.948 against 0.830
+    assert iou(bent, through_lens) > iou(straight, through_lens) + 0.08  # measured 0.977 against 0.835
 
 
 def test_eevee_and_cycles_show_the_texture_as_filmed(native, captured, clip, tmp_path):
