@@ -189,22 +189,20 @@ def _encode(native, manifest, work, summary, output, background, fill, image, ma
             else:
                 base = np.full((height, width, 3), fill, np.uint8)
             alpha = rgba[..., 3:4].astype(np.float32) / 255.0
-            if background == "none" and maps is None:
-                sink.write(index, rgba)  # as Blender wrote it: straight alpha, sRGB colour
-                continue
             if maps is None:
-                sink.write(index, over(rgba[..., :3], alpha, base))
+                # No background: the frame as Blender wrote it (straight alpha, sRGB colour).
+                sink.write(index, rgba if base is None else over(rgba[..., :3], alpha, base))
                 continue
             # Premultiplied linear light, so the warp blends the rim with nothing and mixes light.
             person = TO_LINEAR[rgba[..., :3]] * alpha
             warped = cv2.remap(np.dstack([person, alpha]), maps[0], maps[1], cv2.INTER_LINEAR,
                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             person, alpha = warped[..., :3], warped[..., 3:4]
-            if background == "none":
+            if base is None:
                 colour = _to_srgb(np.clip(person / np.maximum(alpha, 1e-6), 0.0, 1.0))
                 sink.write(index, np.dstack([colour, np.round(alpha * 255.0).astype(np.uint8)]))
-                continue
-            sink.write(index, _to_srgb(TO_LINEAR[base] * (1.0 - alpha) + person))
+            else:
+                sink.write(index, _to_srgb(TO_LINEAR[base] * (1.0 - alpha) + person))
         sink.commit()
     finally:
         sink.discard()

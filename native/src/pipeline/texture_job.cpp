@@ -13,12 +13,14 @@
 #include "kagemusha/acquire/video_source.h"
 #include "kagemusha/initialise/initial_pose.h"
 #include "kagemusha/pipeline/take_update.h"
+#include "kagemusha/silhouette/person_region.h"
 #include "kagemusha/take/mesh_io.h"
 #include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/take_io.h"
 #include "kagemusha/texture/room_plate.h"
 #include "kagemusha/util/atomic_file.h"
 #include "kagemusha/util/errors.h"
+#include "kagemusha/util/statistics.h"
 #include "kagemusha/util/timing.h"
 
 namespace kagemusha {
@@ -212,12 +214,10 @@ double person_pixels(const Take& take, const fs::path& dir, const std::vector<si
   for (size_t k = 0; k < use.size(); k += step) {
     const TakeFrame& f = take.frames[use[k]];
     if (f.mask.empty()) continue;
-    const cv::Rect box = cv::boundingRect(read_mask_png(dir / f.mask));
-    if (box.area() > 0) sides.push_back(std::max(box.width, box.height));
+    const double side = mask_long_side(read_mask_png(dir / f.mask));
+    if (side > 0) sides.push_back(side);
   }
-  if (sides.empty()) return 0.0;
-  std::nth_element(sides.begin(), sides.begin() + static_cast<std::ptrdiff_t>(sides.size() / 2), sides.end());
-  return sides[sides.size() / 2];
+  return median(sides);
 }
 
 }  // namespace

@@ -10,6 +10,7 @@
 #include "kagemusha/acquire/video_source.h"
 #include "kagemusha/initialise/initial_pose.h"
 #include "kagemusha/pipeline/take_update.h"
+#include "kagemusha/silhouette/person_region.h"
 #include "kagemusha/take/mesh_io.h"
 #include "kagemusha/take/pose_json.h"
 #include "kagemusha/take/take_io.h"
@@ -59,11 +60,6 @@ int choose_anchor(const std::vector<TakeFrame>& frames, bool any_pose) {
     }
   }
   return best;
-}
-
-double long_side_of_mask(const cv::Mat& mask) {
-  const cv::Rect box = cv::boundingRect(mask);
-  return std::max(box.width, box.height);
 }
 
 double pose_confidence(double iou) { return std::clamp((iou - 0.3) / 0.5, 0.0, 1.0); }
@@ -180,7 +176,7 @@ class DirectionalPass {
   // tracked pose (TrackingJobOptions::keypoint_outvote_*).
   bool keypoints_prefer(const BodyPose& detection, const BodyPose& tracked, const TrackerFrame& frame) const {
     if (o_.keypoint_outvote_frames <= 0 || !frame.keypoints || frame.mask.empty()) return false;
-    const double height = long_side_of_mask(frame.mask);
+    const double height = mask_long_side(frame.mask);
     const CameraModel& camera = tracker_.work_camera();
     constexpr double kMinVisibility = 0.5;
     const double track = keypoint_error(shape_, tracked, camera, *frame.keypoints, height, kMinVisibility);
@@ -585,7 +581,7 @@ TrackingJobReport run_tracking_job(const TrackingJobOptions& options, const Prog
   const BodyShape shape = take.body_model ? shape_from_json(*take.body_model, "body_model") : BodyShape::standard_adult();
   const TakeFrame& anchor_frame = take.frames[static_cast<size_t>(anchor)];
   const cv::Mat anchor_mask = read_mask_png(o.take / anchor_frame.mask);
-  const double scale = tracking_work_scale(long_side_of_mask(anchor_mask), o.work_person_size);
+  const double scale = tracking_work_scale(mask_long_side(anchor_mask), o.work_person_size);
   FlowTracker tracker(shape, camera, scale, o.tracker);
 
   TrackingJobReport rep;

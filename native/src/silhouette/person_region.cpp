@@ -12,6 +12,11 @@ cv::Mat disc(int radius) {
   return cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * radius + 1, 2 * radius + 1));
 }
 
+double mask_long_side(const cv::Mat& mask) {
+  const cv::Rect box = cv::boundingRect(mask);
+  return std::max(box.width, box.height);
+}
+
 namespace {
 
 struct Component {

@@ -28,6 +28,10 @@ struct PersonSelection {
 // A filled disc of `radius` pixels as a structuring element (2 radius + 1 across).
 cv::Mat disc(int radius);
 
+// The longer side of a mask's bounding box in pixels (0 when it is empty): the
+// person's size on screen.
+double mask_long_side(const cv::Mat& mask);
+
 // Opening then closing with elliptical structuring elements.
 cv::Mat clean_mask(const cv::Mat& binary, const RegionParams& params);
 
