@@ -419,7 +419,7 @@ void bind_track(py::module_& m) {
       "texture_take",
       [](const std::filesystem::path& take, const std::string& output, int size, int stride, int hold_out_every,
          double robust_scale, double sharpness_floor, double room_scale, double min_facing, int frame_window,
-         int frame_texture_size, double frame_prior, bool room_plate, int room_plate_frames,
+         int frame_texture_size, double frame_prior, bool room_plate, int room_plate_frames, bool person_beyond_outline,
          const py::object& progress) {
         TextureJobOptions o;
         o.take = take;
@@ -429,6 +429,7 @@ void bind_track(py::module_& m) {
         o.texture.sharpness_floor = sharpness_floor;
         o.texture.room_scale = room_scale;
         o.texture.min_facing = min_facing;
+        o.texture.person_beyond_outline = person_beyond_outline;
         o.stride = stride;
         o.hold_out_every = hold_out_every;
         o.frame_window = frame_window;
@@ -449,7 +450,8 @@ void bind_track(py::module_& m) {
       py::arg("frame_texture_size") = TextureJobOptions{}.frame_texture_size,
       py::arg("frame_prior") = TextureJobOptions{}.frame_prior,
       py::arg("room_plate") = TextureJobOptions{}.room_plate,
-      py::arg("room_plate_frames") = TextureJobOptions{}.room_plate_frames, py::arg("progress") = nullptr,
+      py::arg("room_plate_frames") = TextureJobOptions{}.room_plate_frames,
+      py::arg("person_beyond_outline") = TextureSettings{}.person_beyond_outline, py::arg("progress") = nullptr,
       "Gather the body mesh's texture atlas from a tracked take (texture.exr/.png, texture_confidence.png), "
       "with frame_window > 0 a texture per frame from the frames around it (texture_frames/), and with "
       "room_plate the room without the person (room_plate.png, the manifest's room).");

@@ -149,6 +149,32 @@ TEST(Texture, SamplesThatLookLikeTheRoomCountLess) {
   EXPECT_THROW(atlas.set_room(cv::Mat(10, 10, CV_32FC3)), InputError);
 }
 
+// The person (one colour) against a white wall: a sample at her outline is a
+// bilinear mix of pixels on and off her. Read with the ring outside her mask
+// recoloured from inside, no texel takes any of the wall; read as it is, the
+// rim's texels do.
+TEST(Texture, TheOutlinesTexelsHoldThePersonAlone) {
+  const FacingBody body(320, 240);
+  cv::Mat image = body.painted({255, 255, 255});
+  body.painted({60, 90, 40}).copyTo(image, body.labels.mask());
+  TextureSettings settings = plain_settings(256);
+  settings.room_scale = 0;
+  auto worst_of = [&](bool person_beyond_outline) {
+    settings.person_beyond_outline = person_beyond_outline;
+    TextureAccumulator atlas(body.mesh, settings);
+    body.show(atlas, image);
+    const cv::Mat c = atlas.colour(), w = atlas.confidence();
+    double worst = 0;
+    for (int y = 0; y < c.rows; ++y)
+      for (int x = 0; x < c.cols; ++x)
+        if (w.at<float>(y, x) > 0) worst = std::max(worst, cv::norm(c.at<cv::Vec3f>(y, x) * 255.0f - cv::Vec3f(60, 90, 40)));
+    return worst;
+  };
+  const double as_it_is = worst_of(false), recoloured = worst_of(true);
+  EXPECT_GT(as_it_is, 30.0);
+  EXPECT_LT(recoloured, 1.0) << as_it_is;
+}
+
 // A per-frame texture: the person changes colour halfway through a clip; the
 // atlas of a moment, gathered from the frames around it and leaning on the
 // whole clip's (the mean of both colours), shows the colour of that moment
@@ -200,9 +226,10 @@ TEST(Texture, AMomentsTextureShowsThatMomentAndFallsBackOnTheClip) {
 // at, the same walk at 1920x1080 (557 px) gets 2048, the size its held-out
 // frames scored best at; never below 512 nor above 2048.
 TEST(Texture, AMomentsAtlasGrowsWithThePersonOnScreen) {
-  EXPECT_EQ(frame_texture_size_for(186), 512);
+  EXPECT_EQ(frame_texture_size_for(100), 512);
+  EXPECT_EQ(frame_texture_size_for(186), 1024);
+  EXPECT_EQ(frame_texture_size_for(300), 2048);
   EXPECT_EQ(frame_texture_size_for(557), 2048);
-  EXPECT_EQ(frame_texture_size_for(300), 1024);
   EXPECT_EQ(frame_texture_size_for(0), 512);
   EXPECT_EQ(frame_texture_size_for(20000), 2048);
 }

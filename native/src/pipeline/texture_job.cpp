@@ -200,7 +200,7 @@ void write_texture_exr(const fs::path& path, const cv::Mat& bgr_linear) {
 
 int frame_texture_size_for(double person_pixels) {
   int size = 512;
-  while (size < 2048 && size < 2.5 * person_pixels) size *= 2;
+  while (size < 2048 && size < 5.0 * person_pixels) size *= 2;
   return size;
 }
 

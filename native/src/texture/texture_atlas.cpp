@@ -34,6 +34,35 @@ cv::Vec3f sample_bgr(const cv::Mat& image, float x, float y) {
   return out;
 }
 
+// The frame with the ring of pixels just outside the person's mask
+// recoloured with the mean of their neighbours inside it, so a bilinear
+// sample at the outline reads the person alone. Only the mask's bounding box
+// (and one pixel round it) is touched.
+cv::Mat person_colour_beyond_the_outline(const cv::Mat& image, const cv::Mat& mask) {
+  const cv::Rect box = cv::boundingRect(mask);
+  if (box.empty()) return image;
+  const cv::Rect roi = cv::Rect(box.x - 1, box.y - 1, box.width + 2, box.height + 2) & cv::Rect(0, 0, image.cols, image.rows);
+  cv::Mat inside, ring;
+  cv::compare(mask(roi), 0, inside, cv::CMP_GT);
+  cv::dilate(inside, ring, cv::getStructuringElement(cv::MORPH_RECT, {3, 3}));
+  ring &= ~inside;
+  cv::Mat colour, weight, sum, count;
+  image(roi).convertTo(colour, CV_32FC3);
+  colour.setTo(cv::Scalar::all(0), ~inside);
+  inside.convertTo(weight, CV_32F, 1.0 / 255.0);
+  cv::boxFilter(colour, sum, -1, {3, 3}, {-1, -1}, false);
+  cv::boxFilter(weight, count, -1, {3, 3}, {-1, -1}, false);
+  cv::Mat out = image.clone();
+  for (int y = 0; y < roi.height; ++y)
+    for (int x = 0; x < roi.width; ++x)
+      if (ring.at<uint8_t>(y, x)) {
+        const cv::Vec3f c = sum.at<cv::Vec3f>(y, x) / count.at<float>(y, x);
+        out.at<cv::Vec3b>(roi.y + y, roi.x + x) = {cv::saturate_cast<uint8_t>(c[0]), cv::saturate_cast<uint8_t>(c[1]),
+                                                   cv::saturate_cast<uint8_t>(c[2])};
+      }
+  return out;
+}
+
 }  // namespace
 
 TextureAccumulator::TextureAccumulator(const BodyMesh& mesh, const TextureSettings& settings)
@@ -76,7 +105,11 @@ TextureSamples TextureAccumulator::sample_frame(const std::vector<Eigen::Vector3
     throw InputError("texture: the posed mesh does not match the body mesh");
   if (image.empty() || image.type() != CV_8UC3) throw InputError("texture: frames must be 8-bit BGR");
   const cv::Mat depth = render_mesh_depth(positions, mesh_.triangles, camera, image.size()).depth;
-  const cv::Mat sharpness = settings_.sharpness_floor > 0 ? gradient_magnitude(image) : cv::Mat();
+  // The sharpness too is read from the recoloured frame: at the outline the
+  // step to the background would otherwise make the rim's samples count most.
+  const cv::Mat pixels =
+      settings_.person_beyond_outline && !mask.empty() ? person_colour_beyond_the_outline(image, mask) : image;
+  const cv::Mat sharpness = settings_.sharpness_floor > 0 ? gradient_magnitude(pixels) : cv::Mat();
   const bool robust = !reference_.empty() && settings_.robust_scale > 0;
   const float inv_scale2 = robust ? static_cast<float>(1.0 / (settings_.robust_scale * settings_.robust_scale)) : 0.f;
   const bool use_room = !room_.empty() && settings_.room_scale > 0;
@@ -103,7 +136,7 @@ TextureSamples TextureAccumulator::sample_frame(const std::vector<Eigen::Vector3
       const int px = static_cast<int>(std::lround(p.x())), py = static_cast<int>(std::lround(p.y()));
       if (X.z() > depth.at<float>(py, px) + settings_.depth_tolerance) continue;  // hidden by a nearer surface
       if (!mask.empty() && mask.at<uint8_t>(py, px) == 0) continue;              // off the person
-      const cv::Vec3f sample = sample_bgr(image, p.x(), p.y());
+      const cv::Vec3f sample = sample_bgr(pixels, p.x(), p.y());
       float w = facing * facing;
       if (!sharpness.empty()) w *= static_cast<float>(settings_.sharpness_floor) + sharpness.at<float>(py, px);
       if (robust) {

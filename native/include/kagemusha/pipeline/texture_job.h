@@ -61,8 +61,13 @@ struct TextureJobReport {
 TextureJobReport run_texture_job(const TextureJobOptions& options, const ProgressCallback& progress);
 
 // The per-frame atlas size for a person whose mask's longer side is
-// `person_pixels` long: the power of two at or above 2.5 times that, 512 to
-// 2048 texels (512 up to 204 px, 1024 up to 409, 2048 beyond).
+// `person_pixels` long: the power of two at or above 5 times that, 512 to
+// 2048 texels (512 up to 102 px, 1024 up to 204, 2048 beyond). A part's tile
+// is a quarter of the atlas's side and must hold the unrolled girth of the
+// torso, some 0.6 of the person's height; the atlas at 2.5 times the height
+// holds it at one texel a pixel, and the colours are then resampled twice
+// (frame to texel, texel to render), which blurs them: at twice that the
+// ground-truth walk at 640x360 (186 px) gains 0.3 dB over the room.
 int frame_texture_size_for(double person_pixels);
 
 // EXR through OpenEXR itself (OpenCV's EXR writer is off by default): linear

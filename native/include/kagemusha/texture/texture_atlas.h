@@ -42,6 +42,16 @@ struct TextureSettings {
   // ground-truth walk's held-out frames, whose masks are exact, 19.68 -> 19.65
   // dB in the mask, 24.01 -> 24.03 over the room (docs/body-mesh.md).
   double room_scale = 0.1;
+  // A sample at the outline is a bilinear mix of four pixels, some of them
+  // off the person: those are read as the person's colour next to them
+  // (the ring just outside the mask recoloured from inside), so the atlas's
+  // rim holds the person alone and the render's own edge blending does not
+  // mix the background in a second time. The ground-truth walk's held-out
+  // frames in the mask over the room: at 640x360 25.36 -> 25.71 dB (per-frame
+  // atlases of 1024; 25.14 -> 25.48 at 512), at 1920x1080 26.02 -> 26.13. The
+  // person's own outermost pixels recoloured too (1 / 2 px, at 512) lose:
+  // 25.34 / 24.18 (docs/body-mesh.md).
+  bool person_beyond_outline = true;
 };
 
 // One frame's contribution to an atlas: per texel the weighted colour sum and
