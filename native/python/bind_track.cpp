@@ -419,7 +419,7 @@ void bind_track(py::module_& m) {
       "texture_take",
       [](const std::filesystem::path& take, const std::string& output, int size, int stride, int hold_out_every,
          double robust_scale, double sharpness_floor, double room_scale, double min_facing, int frame_window,
-         int frame_texture_size, double frame_prior, bool room_plate, int room_plate_frames, bool person_beyond_outline,
+         int frame_texture_size, double frame_prior, bool room_plate, int room_plate_frames, bool person_beyond_outline, double frame_min_facing,
          const py::object& progress) {
         TextureJobOptions o;
         o.take = take;
@@ -435,6 +435,7 @@ void bind_track(py::module_& m) {
         o.frame_window = frame_window;
         o.frame_texture_size = frame_texture_size;
         o.frame_prior = frame_prior;
+        o.frame_min_facing = frame_min_facing;
         o.room_plate = room_plate;
         o.room_plate_frames = room_plate_frames;
         const TextureJobReport r =
@@ -451,7 +452,8 @@ void bind_track(py::module_& m) {
       py::arg("frame_prior") = TextureJobOptions{}.frame_prior,
       py::arg("room_plate") = TextureJobOptions{}.room_plate,
       py::arg("room_plate_frames") = TextureJobOptions{}.room_plate_frames,
-      py::arg("person_beyond_outline") = TextureSettings{}.person_beyond_outline, py::arg("progress") = nullptr,
+      py::arg("person_beyond_outline") = TextureSettings{}.person_beyond_outline,
+      py::arg("frame_min_facing") = TextureJobOptions{}.frame_min_facing, py::arg("progress") = nullptr,
       "Gather the body mesh's texture atlas from a tracked take (texture.exr/.png, texture_confidence.png), "
       "with frame_window > 0 a texture per frame from the frames around it (texture_frames/), and with "
       "room_plate the room without the person (room_plate.png, the manifest's room).");

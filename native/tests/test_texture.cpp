@@ -221,10 +221,11 @@ TEST(Texture, AMomentsTextureShowsThatMomentAndFallsBackOnTheClip) {
   EXPECT_THROW(window.colour_with_prior(cv::Mat(8, 8, CV_32FC3), clip_weight), InputError);
 }
 
-// A moment's atlas grows with the person on screen: the ground-truth walk at
-// 640x360 (her mask's longer side 186 px) keeps the 512 texels it was tuned
-// at, the same walk at 1920x1080 (557 px) gets 2048, the size its held-out
-// frames scored best at; never below 512 nor above 2048.
+// A moment's atlas grows with the person on screen, at two texels a pixel of
+// her girth: the ground-truth walk at 640x360 (her mask's longer side 186 px)
+// gets 1024, the same walk at 1920x1080 (557 px) 2048, the sizes their
+// held-out frames scored best at short of the next; never below 512 nor
+// above 2048.
 TEST(Texture, AMomentsAtlasGrowsWithThePersonOnScreen) {
   EXPECT_EQ(frame_texture_size_for(100), 512);
   EXPECT_EQ(frame_texture_size_for(186), 1024);

@@ -122,6 +122,7 @@ int write_frame_textures(const TextureJobOptions& o, const Take& take, const std
                          const cv::Mat& room, const fs::path& dir, const ProgressCallback& progress) {
   TextureSettings settings = o.texture;
   settings.size = o.frame_texture_size;
+  if (o.frame_min_facing >= 0) settings.min_facing = o.frame_min_facing;
   TextureAccumulator window(mesh, settings);
   window.set_room(room);
   const cv::Size size(settings.size, settings.size);
@@ -357,7 +358,7 @@ TextureJobReport run_texture_job(const TextureJobOptions& options, const Progres
                 {"sharpness_floor", o.texture.sharpness_floor}, {"room_scale", o.texture.room_scale},
                 {"frame_window", o.frame_window},
                 {"frame_texture_size", o.frame_texture_size}, {"frame_texture_size_auto", auto_frame_size},
-                {"frame_prior", o.frame_prior},
+                {"frame_prior", o.frame_prior}, {"frame_min_facing", o.frame_min_facing},
                 {"room_plate", o.room_plate}, {"room_plate_frames", o.room_plate_frames}},
                rep.seconds, rep.to_json());
   report_progress(progress, 0.95, "writing the textures");

@@ -37,7 +37,17 @@ struct TextureJobOptions {
   // same walk at 1920x1080 (557 px): held-out frames over the room 25.33 /
   // 25.83 / 26.02 dB in the mask at 512 / 1024 / 2048 (docs/body-mesh.md).
   int frame_texture_size = 0;
-  double frame_prior = 0.25;
+  // Since 2026-12-24 (session 23) a twentieth of a frame's worth, down from a
+  // quarter, and samples down to a facing of 0.1 (the clip's atlas keeps
+  // 0.25): a moment's atlas is only the source camera's now (render films
+  // other cameras with the clip's atlas), where the frames around know best.
+  // The walk's held-out frames at 640x360 over the room 25.71 -> 25.99 dB
+  // (prior 0.1 / 0.05 / 0: 25.88 / 25.93 / 25.96 at facing 0.25), the real
+  // recording's cam01 17.11 -> 17.30 (docs/body-mesh.md).
+  double frame_prior = 0.05;
+  // The steepest view (cos) a per-frame atlas takes samples from (the clip's
+  // atlas keeps texture.min_facing). < 0: texture.min_facing.
+  double frame_min_facing = 0.1;
   int frame_jpeg_quality = 90;
   // The room without the person (texture/room_plate.h), from up to
   // room_plate_frames of the frames used, spread over the clip (fewer for
