@@ -419,8 +419,8 @@ void bind_track(py::module_& m) {
       "texture_take",
       [](const std::filesystem::path& take, const std::string& output, int size, int stride, int hold_out_every,
          double robust_scale, double sharpness_floor, double room_scale, double min_facing, int frame_window,
-         int frame_texture_size, double frame_prior, bool room_plate, int room_plate_frames, bool person_beyond_outline, double frame_min_facing,
-         const py::object& progress) {
+         int frame_texture_size, double frame_prior, bool room_plate, int room_plate_frames,
+         bool person_beyond_outline, double frame_min_facing, const py::object& progress) {
         TextureJobOptions o;
         o.take = take;
         o.output_take = output;

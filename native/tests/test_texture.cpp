@@ -167,7 +167,8 @@ TEST(Texture, TheOutlinesTexelsHoldThePersonAlone) {
     double worst = 0;
     for (int y = 0; y < c.rows; ++y)
       for (int x = 0; x < c.cols; ++x)
-        if (w.at<float>(y, x) > 0) worst = std::max(worst, cv::norm(c.at<cv::Vec3f>(y, x) * 255.0f - cv::Vec3f(60, 90, 40)));
+        if (w.at<float>(y, x) > 0)
+          worst = std::max(worst, cv::norm(c.at<cv::Vec3f>(y, x) * 255.0f - cv::Vec3f(60, 90, 40)));
     return worst;
   };
   const double as_it_is = worst_of(false), recoloured = worst_of(true);

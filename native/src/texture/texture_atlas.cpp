@@ -41,7 +41,8 @@ cv::Vec3f sample_bgr(const cv::Mat& image, float x, float y) {
 cv::Mat person_colour_beyond_the_outline(const cv::Mat& image, const cv::Mat& mask) {
   const cv::Rect box = cv::boundingRect(mask);
   if (box.empty()) return image;
-  const cv::Rect roi = cv::Rect(box.x - 1, box.y - 1, box.width + 2, box.height + 2) & cv::Rect(0, 0, image.cols, image.rows);
+  const cv::Rect roi =
+      cv::Rect(box.x - 1, box.y - 1, box.width + 2, box.height + 2) & cv::Rect(0, 0, image.cols, image.rows);
   cv::Mat inside, ring;
   cv::compare(mask(roi), 0, inside, cv::CMP_GT);
   cv::dilate(inside, ring, cv::getStructuringElement(cv::MORPH_RECT, {3, 3}));
