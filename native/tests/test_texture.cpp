@@ -2,6 +2,10 @@
 // posed in front of a camera, the "video" painted with the mesh's own part
 // colours, so every texel seen must come back with its part's colour; the
 // fill gives every chart texel a colour and mirrors the left/right twins.
+#include <algorithm>
+#include <numeric>
+#include <vector>
+
 #include <gtest/gtest.h>
 #include <opencv2/imgproc.hpp>
 
@@ -49,15 +53,24 @@ TextureSettings plain_settings(int size) {
   return settings;
 }
 
-// Mean distance (0..255 levels) of the seen texels' colour from `want` (BGR).
-double mean_error_of_seen(const TextureAccumulator& atlas, const cv::Vec3f& want) {
+// Distances (0..255 levels) of the seen texels' colours from `want` (BGR).
+std::vector<double> errors_of_seen(const TextureAccumulator& atlas, const cv::Vec3f& want) {
   const cv::Mat c = atlas.colour(), w = atlas.confidence();
-  double sum = 0;
-  int n = 0;
+  std::vector<double> errors;
   for (int y = 0; y < c.rows; ++y)
     for (int x = 0; x < c.cols; ++x)
-      if (w.at<float>(y, x) > 0) sum += cv::norm(c.at<cv::Vec3f>(y, x) * 255.0f - want), ++n;
-  return sum / std::max(1, n);
+      if (w.at<float>(y, x) > 0) errors.push_back(cv::norm(c.at<cv::Vec3f>(y, x) * 255.0f - want));
+  return errors;
+}
+
+double mean_error_of_seen(const TextureAccumulator& atlas, const cv::Vec3f& want) {
+  const std::vector<double> errors = errors_of_seen(atlas, want);
+  return std::accumulate(errors.begin(), errors.end(), 0.0) / std::max<size_t>(1, errors.size());
+}
+
+double worst_error_of_seen(const TextureAccumulator& atlas, const cv::Vec3f& want) {
+  const std::vector<double> errors = errors_of_seen(atlas, want);
+  return errors.empty() ? 0.0 : *std::max_element(errors.begin(), errors.end());
 }
 
 TEST(Texture, SeenTexelsTakeTheirPartsColourAndTheFillCoversTheCharts) {
@@ -163,13 +176,7 @@ TEST(Texture, TheOutlinesTexelsHoldThePersonAlone) {
     settings.person_beyond_outline = person_beyond_outline;
     TextureAccumulator atlas(body.mesh, settings);
     body.show(atlas, image);
-    const cv::Mat c = atlas.colour(), w = atlas.confidence();
-    double worst = 0;
-    for (int y = 0; y < c.rows; ++y)
-      for (int x = 0; x < c.cols; ++x)
-        if (w.at<float>(y, x) > 0)
-          worst = std::max(worst, cv::norm(c.at<cv::Vec3f>(y, x) * 255.0f - cv::Vec3f(60, 90, 40)));
-    return worst;
+    return worst_error_of_seen(atlas, cv::Vec3f(60, 90, 40));
   };
   const double as_it_is = worst_of(false), recoloured = worst_of(true);
   EXPECT_GT(as_it_is, 30.0);
